@@ -1,0 +1,851 @@
+# ERL-TD on SAC for gymnasium MuJoCo from proprioceptive state (Chen et al., "ERL-TD: Evolutionary Reinforcement
+# Learning Enhanced with Truncated Variance and Distillation Mutation", AAAI 2024). Read top to bottom: arguments,
+# networks, replay buffer, truncated-variance backup, SAC learner, population and distillation mutation, main loop.
+# "Alg. 1 l.N" points at the paper's Algorithm 1, "eq. (N)" at its equations; README.md lists where we deviate.
+import json
+import math
+import os
+import random
+import sys
+import time
+from dataclasses import asdict, dataclass
+from typing import Literal, Optional
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # software rendering for --capture-video on machines without a display
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import tyro
+from torch.utils.tensorboard import SummaryWriter
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment (part of the run name under `runs/`)"""
+    seed: int = 1
+    """seed of the experiment (environments, torch, numpy, python)"""
+    torch_deterministic: bool = True
+    """if toggled, torch uses deterministic algorithms (same seed, same machine: same learning curve)"""
+    cuda: bool = True
+    """if toggled, cuda is used when available"""
+    threads: int = 0
+    """torch CPU threads (0: torch's default)"""
+    capture_video: bool = False
+    """record videos of the evaluation episodes of the first evaluation env (under `videos/`)"""
+    save_model: bool = False
+    """save the RL actor, the population (with the elite's index) and the critics to `runs/<run>/erltd.pt` at the end"""
+    evaluate_checkpoint: Optional[str] = None
+    """path of a `--save-model` checkpoint: evaluate its RL actor and elite for `--eval-episodes` episodes and exit"""
+    log_dir: str = "runs"
+    """folder of the TensorBoard runs"""
+    print_freq: int = 5000
+    """print a progress line every this many frames"""
+
+    # Environment and SAC
+    env_id: str = "Hopper-v4"
+    """the gymnasium environment id (any Box-action env)"""
+    total_timesteps: int = 1_000_000
+    """total environment frames, those of the RL actor and of every population member (evaluation excluded)"""
+    learning_starts: int = 10_000
+    """random frames of the RL actor before any update and before the population starts playing"""
+    buffer_size: int = 1_000_000
+    """the replay buffer's capacity"""
+    gamma: float = 0.99
+    """the discount factor"""
+    tau: float = 0.005
+    """soft-update rate of the target critics and the target actor"""
+    batch_size: int = 256
+    """batch of the updates made during the RL actor's episode, and the 256 of the dynamic batch formula"""
+    dynamic_batch: bool = True
+    """updates that pay for the population's frames use B = int(batch_size*|D|/capacity) + 32 (primacy-bias remedy)"""
+    policy_lr: float = 6e-4
+    """learning rate of the actor"""
+    q_lr: float = 6e-4
+    """learning rate of the critics"""
+    alpha_lr: float = 3e-4
+    """learning rate of the entropy temperature"""
+    alpha_init: float = 1.0
+    """initial entropy temperature"""
+    autotune: bool = True
+    """tune the entropy temperature towards the target entropy -|A|"""
+    policy_frequency: int = 2
+    """update the actor, the temperature and the targets every this many critic updates"""
+    max_grad_norm: float = 10.0
+    """gradient-norm clip of actor and critics"""
+    actor_hidden: int = 256
+    """width of the two hidden layers of every actor (RL and population)"""
+
+    # Critic ensemble and truncated-variance backup
+    num_q: int = 4
+    """K, the number of critics in the ensemble"""
+    critic_hidden: int = 512
+    """width of the critics' hidden layers (256 is a sensible CPU choice)"""
+    critic_layers: int = 3
+    """number of hidden layers of every critic"""
+    backup: Literal["tv", "mean", "var", "min", "redq"] = "tv"
+    """Bellman target: tv (truncated variance), mean (NV), var (NT, penalty always on), min (clipped double-Q), redq"""
+    spread: Literal["std", "var"] = "std"
+    """the ensemble spread sigma used in the penalty: std (authors' code) or variance (the paper's text)"""
+    alpha_hi: float = 0.9
+    """penalty exponent where sigma > 1 (the x of the paper's alpha-x-y)"""
+    alpha_lo: float = 1.0
+    """penalty exponent where sigma <= 1 (the y of the paper's alpha-x-y)"""
+    var_threshold: float = 0.28
+    """theta: the penalty is on while the std of a transition's sigma history exceeds it"""
+    var_history: int = 15
+    """L: length of every transition's sigma history"""
+    redq_subset: int = 2
+    """critics drawn at random for the min of `--backup redq`"""
+
+    # Population (EA side)
+    pop_size: int = 5
+    """M, the number of population actors (0: no EA, plain SAC with the critic ensemble)"""
+    num_elites: int = 1
+    """elites kept unchanged every generation"""
+    tournament_size: int = 3
+    """size of the selection tournaments"""
+    episodes_per_member: int = 1
+    """episodes every member plays per generation"""
+    q_fitness_prob: float = 0.8
+    """probability that a generation's fitness adds the mean ensemble Q of the members' (s, a) to their returns"""
+    teacher_elite_prob: float = 0.2
+    """probability that a student's teacher is the elite instead of the RL actor"""
+    distill_steps: int = 10
+    """Adam steps of distillation per student and generation"""
+    distill_batch_size: int = 64
+    """states per distillation step"""
+    distill_lr: float = 1e-4
+    """learning rate of the students' own distillation optimisers"""
+    mutation: Literal["distill", "distill-authors", "gaussian", "none"] = "distill"
+    """distill (paper), distill-authors (authors' code), gaussian (Fig. 7(a) baseline), none (distillation only)"""
+    mutation_scale: float = 0.1
+    """mutation noise relative to |gradient| (distill*) or to |weight| (gaussian)"""
+
+    # Evaluation and diagnostics
+    eval_freq: int = 5000
+    """evaluate the RL actor and the elite every this many frames (0: only at the end)"""
+    eval_episodes: int = 10
+    """deterministic episodes per evaluation, played side by side"""
+    bias_eval_freq: int = 10_000
+    """measure the critics' bias against Monte-Carlo returns every this many frames (0: never)"""
+
+
+def validate_args(args: Args) -> None:
+    """Impossible settings end the run with one line that says what to do."""
+    sizes = dict(total_timesteps=1, buffer_size=1, batch_size=1, num_q=1, critic_hidden=1, critic_layers=1,
+                 actor_hidden=1, var_history=2, episodes_per_member=1, distill_batch_size=1, eval_episodes=1,
+                 policy_frequency=1, tournament_size=1, redq_subset=1, num_elites=1)
+    sizes.update(learning_starts=0, pop_size=0, distill_steps=0, eval_freq=0, bias_eval_freq=0, threads=0, print_freq=0)
+    for name, least in sizes.items():
+        if getattr(args, name) < least:
+            fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; it must be at least {least}")
+    for name in ("q_fitness_prob", "teacher_elite_prob"):
+        if not 0.0 <= getattr(args, name) <= 1.0:
+            fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; a probability lies in [0, 1]")
+    if args.num_q < 2 and args.backup != "mean":
+        fail(f"--backup {args.backup} needs an ensemble: use --num-q 2 or more (or --backup mean with one critic)")
+    if args.backup == "redq" and args.redq_subset > args.num_q:
+        fail(f"--backup redq draws --redq-subset {args.redq_subset} of --num-q {args.num_q} critics: raise --num-q")
+    if 0 < args.pop_size <= args.num_elites:
+        fail(f"--pop-size {args.pop_size} with --num-elites {args.num_elites} leaves no student for --mutation "
+             f"{args.mutation}: use --pop-size {args.num_elites + 1} or more, or --pop-size 0 for plain SAC")
+
+
+def fail(message: str) -> None:
+    sys.exit(f"{os.path.basename(sys.argv[0]) or 'erltd'}: error: {message}")
+
+
+def make_env(env_id: str, seed: int, video_dir: Optional[str] = None) -> gym.Env:
+    try:
+        env = gym.make(env_id, render_mode="rgb_array" if video_dir else None)
+    except gym.error.Error as error:
+        fail(f"cannot make --env-id {env_id} ({error}); try e.g. Hopper-v4, Walker2d-v5, HalfCheetah-v4, Ant-v4")
+    except ImportError as error:
+        fail(f"--env-id {env_id} needs a missing package ({error}); pip install -r requirements.txt")
+    if not isinstance(env.action_space, gym.spaces.Box):
+        fail(f"--env-id {env_id} has a {type(env.action_space).__name__} action space; ERL-TD on SAC needs "
+             f"continuous (Box) actions")
+    if not isinstance(env.observation_space, gym.spaces.Box) or len(env.observation_space.shape) != 1:
+        fail(f"--env-id {env_id} does not give flat vector observations; this script is for state inputs")
+    if video_dir:
+        try:
+            env = gym.wrappers.RecordVideo(env, video_dir, episode_trigger=lambda episode: True, disable_logger=True)
+        except gym.error.DependencyNotInstalled as error:
+            fail(f"--capture-video needs moviepy ({error}); pip install moviepy")
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    return env
+
+
+# ---------------------------------------------------------------- networks
+class EnsembleLinear(nn.Module):
+    """n independent linear layers in one module (weight [n, in, out]): one batched matmul serves all n members."""
+
+    def __init__(self, n: int, in_features: int, out_features: int):
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_features)  # nn.Linear's default initialisation, member by member
+        self.weight = nn.Parameter(torch.empty(n, in_features, out_features).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(n, 1, out_features).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor, members=None, detach: bool = False) -> torch.Tensor:
+        weight, bias = (self.weight.detach(), self.bias.detach()) if detach else (self.weight, self.bias)
+        if members is not None:
+            weight, bias = weight[members], bias[members]
+        return torch.baddbmm(bias, x, weight)  # x: [n, batch, in]
+
+
+class EnsembleCritic(nn.Module):
+    """K critics Q_k(s, a) (Alg. 1 l.1): Linear-LayerNorm-leaky ReLU hidden layers, batched over k."""
+
+    def __init__(self, num_q: int, obs_dim: int, act_dim: int, hidden: int, layers: int):
+        super().__init__()
+        dims = [obs_dim + act_dim] + [hidden] * layers
+        self.hidden = nn.ModuleList(EnsembleLinear(num_q, i, o) for i, o in zip(dims[:-1], dims[1:]))
+        self.norm_weight = nn.ParameterList(nn.Parameter(torch.ones(num_q, 1, hidden)) for _ in range(layers))
+        self.norm_bias = nn.ParameterList(nn.Parameter(torch.zeros(num_q, 1, hidden)) for _ in range(layers))
+        self.out = EnsembleLinear(num_q, hidden, 1)
+        self.num_q = num_q
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor, detach: bool = False) -> torch.Tensor:
+        """Q values [K, batch]; `detach` lets the actor's loss reach the actions without critic weight gradients."""
+        x = torch.cat([obs, action], -1).expand(self.num_q, -1, -1)
+        for layer, w, b in zip(self.hidden, self.norm_weight, self.norm_bias):
+            w, b = (w.detach(), b.detach()) if detach else (w, b)
+            h = layer(x, detach=detach)
+            x = F.leaky_relu(torch.addcmul(b, F.layer_norm(h, h.shape[-1:]), w))
+        return self.out(x, detach=detach).squeeze(-1)
+
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+
+
+class Actor(nn.Module):
+    """A stack of n tanh-Gaussian policies with their own weights: n = 1 for the RL actor, n = M for the population,
+    so one batched forward acts for every member. Inputs and outputs are [n, batch, dim]."""
+
+    def __init__(self, n: int, obs_dim: int, act_dim: int, hidden: int, action_low, action_high):
+        super().__init__()
+        self.fc1 = EnsembleLinear(n, obs_dim, hidden)
+        self.fc2 = EnsembleLinear(n, hidden, hidden)
+        self.mean_head = EnsembleLinear(n, hidden, act_dim)
+        self.log_std_head = EnsembleLinear(n, hidden, act_dim)
+        low, high = torch.as_tensor(action_low, dtype=torch.float32), torch.as_tensor(action_high, dtype=torch.float32)
+        self.register_buffer("action_scale", (high - low) / 2)
+        self.register_buffer("action_bias", (high + low) / 2)
+
+    def forward(self, obs: torch.Tensor, members=None):
+        x = F.relu(self.fc1(obs, members))
+        x = F.relu(self.fc2(x, members))
+        log_std = self.log_std_head(x, members).clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return self.mean_head(x, members), log_std
+
+    def sample(self, obs: torch.Tensor, noise: Optional[torch.Tensor] = None, members=None):
+        """Reparameterised action tanh(mean + std*z)*scale + bias with z drawn per sample (unless given), its
+        tanh-corrected log-probability, and the deterministic action tanh(mean)*scale + bias."""
+        mean, log_std = self(obs, members)
+        if noise is None:
+            noise = torch.randn_like(mean)
+        u = mean + log_std.exp() * noise
+        action = torch.tanh(u) * self.action_scale + self.action_bias
+        # log N(u; mean, std) - log|d action / d u|, with log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))
+        log_prob = -0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
+        log_prob = log_prob - 2 * (math.log(2) - u - F.softplus(-2 * u)) - torch.log(self.action_scale)
+        return action, log_prob.sum(-1), torch.tanh(mean) * self.action_scale + self.action_bias
+
+    def weight_matrices(self):
+        """The weight matrices that mutation touches (biases are left alone, as in the authors' code)."""
+        return [self.fc1.weight, self.fc2.weight, self.mean_head.weight, self.log_std_head.weight]
+
+
+@torch.no_grad()
+def copy_member(dst: Actor, dst_index: int, src: Actor, src_index: int) -> None:
+    for p_dst, p_src in zip(dst.parameters(), src.parameters()):
+        p_dst[dst_index].copy_(p_src[src_index])
+
+
+# ---------------------------------------------------------------- replay buffer
+class ReplayBuffer:
+    """Preallocated torch ring buffer. Every transition carries its own ring of the last L ensemble spreads sigma,
+    zero at insertion (Alg. 1 l.10-11) and advanced each time the transition is sampled for a critic update."""
+
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int, history_len: int, device):
+        self.capacity, self.history_len, self.device = capacity, history_len, device
+        self.obs = torch.zeros(capacity, obs_dim, device=device)
+        self.next_obs = torch.zeros(capacity, obs_dim, device=device)
+        self.actions = torch.zeros(capacity, act_dim, device=device)
+        self.rewards = torch.zeros(capacity, device=device)
+        self.terminated = torch.zeros(capacity, device=device)
+        self.sigma_history = torch.zeros(capacity, history_len, device=device)
+        self.sigma_count = torch.zeros(capacity, dtype=torch.long, device=device)
+        self.ptr, self.size = 0, 0
+
+    def add(self, obs, next_obs, actions, rewards, terminated) -> torch.Tensor:
+        """Store a batch of transitions (numpy rows); returns their indices."""
+        idx = (self.ptr + torch.arange(len(obs), device=self.device)) % self.capacity
+        for store, rows in ((self.obs, obs), (self.next_obs, next_obs), (self.actions, actions),
+                            (self.rewards, rewards), (self.terminated, terminated)):
+            store[idx] = torch.as_tensor(np.asarray(rows), dtype=torch.float32, device=self.device)
+        self.sigma_history[idx] = 0.0
+        self.sigma_count[idx] = 0
+        self.ptr = (self.ptr + len(obs)) % self.capacity
+        self.size = min(self.size + len(obs), self.capacity)
+        return idx
+
+    def sample(self, batch_size: int):
+        idx = torch.randint(0, self.size, (batch_size,), device=self.device)
+        return self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx], self.terminated[idx], idx
+
+    def push_sigma(self, idx: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+        """Alg. 1 l.15-16: write sigma into each sampled transition's ring and return the std of its history.
+        A transition drawn twice in one batch advances once (plain index assignment, no accumulation)."""
+        slot = self.sigma_count[idx] % self.history_len
+        self.sigma_history[idx, slot] = sigma
+        self.sigma_count[idx] += 1
+        return self.sigma_history[idx].std(1)
+
+
+def dynamic_batch_size(buffer_size: int, capacity: int, batch_size: int = 256) -> int:
+    """The paper's primacy-bias remedy: small batches while the buffer is nearly empty."""
+    return int(batch_size * buffer_size / capacity) + 32
+
+
+# ---------------------------------------------------------------- truncated-variance Bellman backup
+def ensemble_spread(q_next: torch.Tensor, spread: str = "std") -> torch.Tensor:
+    """sigma = std_k (authors' code) or var_k (paper's "Q_var") of the K target values [K, batch]."""
+    if q_next.shape[0] < 2:
+        return torch.zeros_like(q_next[0])
+    return q_next.var(0) if spread == "var" else q_next.std(0)
+
+
+def overestimation_penalty(sigma: torch.Tensor, alpha_hi: float = 0.9, alpha_lo: float = 1.0) -> torch.Tensor:
+    """Q_over before truncation, eq. (4): sigma^alpha_hi where sigma > 1, sigma^alpha_lo elsewhere (Fig. 9)."""
+    return torch.where(sigma > 1, sigma.pow(alpha_hi), sigma.pow(alpha_lo))
+
+
+def truncated_variance_penalty(sigma, history_std, var_threshold=0.28, alpha_hi=0.9, alpha_lo=1.0):
+    """Eq. (4): the penalty is on while sigma is still moving (std of its history above theta), off once stable."""
+    penalty = overestimation_penalty(sigma, alpha_hi, alpha_lo)
+    return torch.where(history_std > var_threshold, penalty, torch.zeros_like(penalty))
+
+
+def next_state_value(q_next, sigma, history_std, backup="tv", var_threshold=0.28, alpha_hi=0.9, alpha_lo=1.0,
+                     redq_critics=None):
+    """V(s') before the entropy bonus, eq. (3), for every --backup mode; returns (value, penalty subtracted)."""
+    if backup in ("min", "redq"):  # clipped double-Q over the ensemble, or over a random subset (REDQ)
+        q = q_next if redq_critics is None else q_next[redq_critics]
+        return q.min(0).values, torch.zeros_like(sigma)
+    if backup == "mean":  # NV ablation
+        penalty = torch.zeros_like(sigma)
+    elif backup == "var":  # NT ablation: the penalty without truncation
+        penalty = overestimation_penalty(sigma, alpha_hi, alpha_lo)
+    else:
+        penalty = truncated_variance_penalty(sigma, history_std, var_threshold, alpha_hi, alpha_lo)
+    return q_next.mean(0) - penalty, penalty
+
+
+def bellman_target(reward, terminated, gamma, value_next, next_log_prob, alpha):
+    """Eq. (2): y = r + gamma (1 - terminated) (V(s') - alpha log pi(a'|s')); time-limit truncation bootstraps."""
+    return reward + gamma * (1.0 - terminated) * (value_next - alpha * next_log_prob)
+
+
+# ---------------------------------------------------------------- SAC learner with the critic ensemble
+class EnsembleSAC:
+    """The RL side of ERL-TD (Alg. 1 l.12-22): SAC with K critics trained on the truncated-variance target."""
+
+    def __init__(self, obs_dim, act_dim, action_low, action_high, args: Args, buffer: ReplayBuffer, device):
+        self.args, self.buffer = args, buffer
+        self.actor = Actor(1, obs_dim, act_dim, args.actor_hidden, action_low, action_high).to(device)
+        self.actor_target = Actor(1, obs_dim, act_dim, args.actor_hidden, action_low, action_high).to(device)
+        self.critic = EnsembleCritic(args.num_q, obs_dim, act_dim, args.critic_hidden, args.critic_layers).to(device)
+        self.critic_target = EnsembleCritic(args.num_q, obs_dim, act_dim, args.critic_hidden, args.critic_layers)
+        self.critic_target.to(device)
+        self.actor_target.load_state_dict(self.actor.state_dict())
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.log_alpha = torch.tensor(math.log(args.alpha_init), device=device, requires_grad=True)
+        self.target_entropy = -float(act_dim)
+        fused = dict(fused=True) if device.type in ("cpu", "cuda") else {}
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.policy_lr, **fused)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.q_lr, **fused)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=args.alpha_lr, **fused)
+        self.online = list(self.actor.parameters()) + list(self.critic.parameters())
+        self.targets = list(self.actor_target.parameters()) + list(self.critic_target.parameters())
+        self.num_updates = 0
+        self.stat_sums: dict = {}
+
+    def update(self, batch_size: int) -> None:
+        args = self.args
+        obs, actions, rewards, next_obs, terminated, idx = self.buffer.sample(batch_size)  # Alg. 1 l.13
+        alpha = self.log_alpha.detach().exp()
+        with torch.no_grad():  # Alg. 1 l.14-16
+            next_actions, next_log_prob, _ = self.actor_target.sample(next_obs[None])
+            q_next = self.critic_target(next_obs, next_actions[0])
+            sigma = ensemble_spread(q_next, args.spread)
+            history_std = self.buffer.push_sigma(idx, sigma)
+            redq = torch.randperm(args.num_q, device=q_next.device)[: args.redq_subset] if args.backup == "redq" else None
+            value_next, penalty = next_state_value(q_next, sigma, history_std, args.backup, args.var_threshold,
+                                                   args.alpha_hi, args.alpha_lo, redq)
+            target = bellman_target(rewards, terminated, args.gamma, value_next, next_log_prob[0], alpha)
+        q = self.critic(obs, actions)  # Alg. 1 l.17-19: every head regresses on the same target
+        critic_loss = F.mse_loss(q, target.expand_as(q))
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        nn.utils.clip_grad_norm_(self.critic.parameters(), args.max_grad_norm, foreach=True)
+        self.critic_optimizer.step()
+        stats = {"losses/qf_loss": critic_loss.detach(), "losses/qf_values": q.detach().mean(),
+                 "q/sigma_mean": sigma.mean(), "q/penalty_mean": penalty.mean(),
+                 "q/truncation_fraction": (history_std > args.var_threshold).float().mean(),
+                 "q/sigma_history_std": history_std.mean()}
+
+        if self.num_updates % args.policy_frequency == 0:  # Alg. 1 l.20-21, delayed as in the authors' code
+            new_actions, log_prob, _ = self.actor.sample(obs[None])
+            q_pi = self.critic(obs, new_actions[0], detach=True).mean(0)
+            actor_loss = (alpha * log_prob[0] - q_pi).mean()
+            self.actor_optimizer.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            nn.utils.clip_grad_norm_(self.actor.parameters(), args.max_grad_norm, foreach=True)
+            self.actor_optimizer.step()
+            stats["losses/actor_loss"] = actor_loss.detach()
+            if args.autotune:
+                alpha_loss = (self.log_alpha.exp() * (-log_prob.detach() - self.target_entropy)).mean()
+                self.alpha_optimizer.zero_grad(set_to_none=True)
+                alpha_loss.backward()
+                self.alpha_optimizer.step()
+                stats["losses/alpha_loss"] = alpha_loss.detach()
+            with torch.no_grad():
+                torch._foreach_lerp_(self.targets, self.online, args.tau)
+        self.num_updates += 1
+        for key, value in stats.items():  # summed on the device: no host sync until logging
+            total, count = self.stat_sums.get(key, (0.0, 0))
+            self.stat_sums[key] = (total + value, count + 1)
+
+    def pop_stats(self) -> dict:
+        """Means of the update statistics since the last call (the one host sync of logging)."""
+        out = {key: float(total) / count for key, (total, count) in self.stat_sums.items()}
+        out["losses/alpha"] = float(self.log_alpha.exp())
+        self.stat_sums = {}
+        return out
+
+
+# ---------------------------------------------------------------- population and distillation mutation
+class PerMemberAdam:
+    """Adam with its state kept per population member (dim 0 of every stacked parameter): each member has its own
+    distillation optimiser as in the authors' code, and a member overwritten by a copy starts with a fresh one."""
+
+    def __init__(self, params, lr: float, betas=(0.9, 0.999), eps: float = 1e-8):
+        self.params = list(params)
+        self.lr, self.betas, self.eps = lr, betas, eps
+        self.m = [torch.zeros_like(p) for p in self.params]
+        self.v = [torch.zeros_like(p) for p in self.params]
+        self.steps = torch.zeros(self.params[0].shape[0], device=self.params[0].device)
+
+    def reset(self, members) -> None:
+        for m, v in zip(self.m, self.v):
+            m[members] = 0.0
+            v[members] = 0.0
+        self.steps[members] = 0.0
+
+    @torch.no_grad()
+    def step(self, members: torch.Tensor) -> None:
+        beta1, beta2 = self.betas
+        self.steps[members] += 1
+        t = self.steps[members]
+        for p, m, v in zip(self.params, self.m, self.v):
+            shape = (-1,) + (1,) * (p.dim() - 1)
+            g = p.grad[members]
+            m[members] = beta1 * m[members] + (1 - beta1) * g
+            v[members] = beta2 * v[members] + (1 - beta2) * g * g
+            m_hat = m[members] / (1 - beta1 ** t).view(shape)
+            v_hat = v[members] / (1 - beta2 ** t).view(shape)
+            p[members] -= self.lr * m_hat / (v_hat.sqrt() + self.eps)
+
+
+def select_next_generation(fitness: np.ndarray, num_elites: int, tournament_size: int, rng: np.random.Generator):
+    """Alg. 1 l.24-25 and ERL's selection: the best `num_elites` members are kept unchanged; M - e tournaments
+    (the best-ranked of `tournament_size` random members wins) pick the survivors; the others are replaced.
+    Returns (elites, survivors, replaced) as lists of member indices, elites best first."""
+    rank = np.argsort(-np.asarray(fitness), kind="stable")
+    elites = [int(i) for i in rank[:num_elites]]
+    winners = {int(rank[rng.integers(len(rank), size=tournament_size).min()]) for _ in range(len(rank) - num_elites)}
+    survivors = [int(i) for i in rank[num_elites:] if i in winners]
+    replaced = [int(i) for i in rank[num_elites:] if i not in winners]
+    return elites, survivors, replaced
+
+
+def refill_population(population: Actor, rl_actor: Actor, elites, replaced, optimizer: PerMemberAdam) -> list:
+    """The authors' RL-to-EA injection, every generation: the first replaced members become copies of the elites,
+    the rest copies of the RL actor. Returns the source of each replaced member ("elite" or "rl")."""
+    sources = []
+    for j, member in enumerate(replaced):
+        if j < len(elites):
+            copy_member(population, member, population, elites[j])
+            sources.append("elite")
+        else:
+            copy_member(population, member, rl_actor, 0)
+            sources.append("rl")
+    if replaced:
+        optimizer.reset(replaced)
+    return sources
+
+
+def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor: Actor, buffer: ReplayBuffer,
+            optimizer: PerMemberAdam, steps: int, batch_size: int):
+    """Distillation (paper, "Distillation Mutation"): `steps` Adam steps of every student on
+    0.5 * mean((a_student - a_teacher)^2) over replay states, then one more batch whose gradient g is kept in
+    `population`'s .grad (no step) to steer the mutation. Teacher and student share one noise z per state, so the
+    loss is zero only when the two policies agree in mean and spread. All students are distilled in one batched
+    pass (their weights are disjoint slices, so the summed loss gives each its own gradient).
+    Returns the per-student loss of the first and of the last batch."""
+    students_t = torch.as_tensor(students, device=buffer.device)
+    elite_mask = torch.as_tensor(teacher_is_elite, device=buffer.device).view(-1, 1, 1)
+    n, obs_dim = len(students), buffer.obs.shape[1]
+    losses = []
+    for step in range(steps + 1):
+        states = buffer.sample(n * batch_size)[0].view(n, batch_size, obs_dim)
+        noise = torch.randn(n, batch_size, rl_actor.action_scale.shape[0], device=buffer.device)
+        with torch.no_grad():
+            flat_states, flat_noise = states.view(1, -1, obs_dim), noise.view(1, n * batch_size, -1)
+            rl_actions = rl_actor.sample(flat_states, flat_noise)[0].view_as(noise)
+            elite_actions = population.sample(flat_states, flat_noise, members=[elite])[0].view_as(noise)
+            teacher_actions = torch.where(elite_mask, elite_actions, rl_actions)
+        student_actions = population.sample(states, noise, members=students_t)[0]
+        loss = 0.5 * (student_actions - teacher_actions).pow(2).mean((1, 2))
+        population.zero_grad(set_to_none=False)
+        loss.sum().backward()
+        if step < steps:
+            optimizer.step(students_t)
+        losses.append(loss.detach())
+    return losses[0], losses[-1]
+
+
+@torch.no_grad()
+def mutate(population: Actor, students, mutation: str, scale: float) -> torch.Tensor:
+    """Mutation of the students (never the elite); returns the L2 size of each student's change.
+    distill:         W += sign(g) |eps|, eps ~ N(0, (scale |g|)^2), every weight matrix (paper's text)
+    distill-authors: W += g + |eps|,     eps ~ N(0, (scale |g|)^2), log-std head's weight only (authors' code)
+    gaussian:        W += eps,           eps ~ N(0, (scale |W|)^2), every weight matrix (Fig. 7(a) baseline)
+    none:            no change (distillation only)
+    g is the gradient that `distill` left in .grad."""
+    students = torch.as_tensor(students, device=population.fc1.weight.device)
+    size = torch.zeros(len(students), device=students.device)
+    if mutation == "none":
+        return size
+    weights = [population.log_std_head.weight] if mutation == "distill-authors" else population.weight_matrices()
+    for w in weights:
+        if mutation == "gaussian":
+            delta = torch.randn_like(w[students]) * scale * w[students].abs()
+        else:
+            g = w.grad[students]
+            eps = torch.randn_like(g) * scale * g.abs()
+            delta = g + eps.abs() if mutation == "distill-authors" else torch.sign(g) * eps.abs()
+        w[students] += delta
+        size += delta.pow(2).sum((1, 2))
+    return size.sqrt()
+
+
+# ---------------------------------------------------------------- rollouts, evaluation, diagnostics
+def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, on_step=None):
+    """Step all `envs` side by side until each has finished `episodes_per_env` episodes or `frame_budget` frames are
+    spent, so that one batched forward picks every env's action: `policy(obs [n_envs, obs_dim]) -> actions`.
+    `on_step(env_ids, obs, next_obs, actions, rewards, terminated)` sees every joint step of the active envs.
+    Returns each env's episode returns (an episode cut by the budget counts with its partial return) and frames."""
+    n = len(envs)
+    obs = np.stack([env.reset()[0] for env in envs]).astype(np.float32)
+    todo = np.full(n, episodes_per_env)
+    running, returns, frames = np.zeros(n), [[] for _ in range(n)], 0
+    while True:
+        active = np.flatnonzero(todo > 0)
+        if frame_budget is not None:
+            active = active[: max(frame_budget - frames, 0)]
+        if active.size == 0:
+            break
+        actions = policy(obs)
+        next_obs, rewards = obs.copy(), np.zeros(n)
+        terminated, done = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        for i in active:
+            next_obs[i], rewards[i], terminated[i], truncated, _ = envs[i].step(actions[i])
+            done[i] = terminated[i] or truncated
+        frames += active.size
+        running[active] += rewards[active]
+        if on_step is not None:
+            on_step(active, obs[active], next_obs[active], actions[active], rewards[active], terminated[active])
+        for i in active[done[active]]:
+            returns[i].append(running[i])
+            running[i], todo[i] = 0.0, todo[i] - 1
+            if todo[i] > 0:
+                next_obs[i] = envs[i].reset()[0]
+        obs = next_obs
+    for i in range(n):
+        if not returns[i]:
+            returns[i].append(running[i])
+    return returns, frames
+
+
+def actor_policy(actor: Actor, device, deterministic: bool, members=None, one_member_per_env: bool = False):
+    """Wrap an Actor as a `play_episodes` policy: env i is played by member i, or all envs by one actor."""
+
+    @torch.no_grad()
+    def policy(obs):
+        obs = torch.as_tensor(obs, device=device)
+        obs = obs[:, None] if one_member_per_env else obs[None]
+        action, _, mean_action = actor.sample(obs, members=members)
+        chosen = mean_action if deterministic else action
+        return (chosen[:, 0] if one_member_per_env else chosen[0]).cpu().numpy()
+
+    return policy
+
+
+def evaluate(actor: Actor, envs, device, members=None) -> float:
+    """Mean return of deterministic episodes, one per evaluation env, played side by side."""
+    returns, _ = play_episodes(envs, actor_policy(actor, device, deterministic=True, members=members))
+    return float(np.mean([r[0] for r in returns]))
+
+
+@torch.no_grad()
+def q_bias(actor: Actor, critic: EnsembleCritic, env, gamma: float, device):
+    """Paper Fig. 2 / SPEC §4: mean_k Q_k(s, a) minus the discounted Monte-Carlo return of the current (stochastic)
+    policy from each visited (s, a) of one episode. States closer to a time-limit cut than the horizon where
+    gamma^h < 0.01 are left out, since their return is truncated. Returns (bias, bias / |mean return|) or None."""
+    visited = []
+    on_step = lambda ids, obs, next_obs, actions, rewards, terminated: visited.append((obs[0], actions[0], rewards[0],
+                                                                                       terminated[0]))
+    play_episodes([env], actor_policy(actor, device, deterministic=False), on_step=on_step)
+    rewards = np.array([v[2] for v in visited])
+    returns, g = np.zeros(len(rewards)), 0.0
+    for t in reversed(range(len(rewards))):
+        g = rewards[t] + gamma * g
+        returns[t] = g
+    horizon = len(rewards) if visited[-1][3] else len(rewards) - math.ceil(math.log(0.01) / math.log(gamma))
+    if horizon <= 0:
+        return None
+    obs = torch.as_tensor(np.stack([v[0] for v in visited[:horizon]]), device=device)
+    actions = torch.as_tensor(np.stack([v[1] for v in visited[:horizon]]), dtype=torch.float32, device=device)
+    q = critic(obs, actions).mean(0).cpu().numpy()
+    bias = float(np.mean(q - returns[:horizon]))
+    return bias, bias / max(abs(float(np.mean(returns[:horizon]))), 1e-6)
+
+
+def save_checkpoint(path, sac: EnsembleSAC, population: Optional[Actor], elite, obs_dim, act_dim, args: Args):
+    torch.save({"args": asdict(args), "obs_dim": obs_dim, "act_dim": act_dim, "elite_index": elite,
+                "action_low": sac.actor.action_bias - sac.actor.action_scale,
+                "action_high": sac.actor.action_bias + sac.actor.action_scale,
+                "rl_actor": sac.actor.state_dict(), "critic": sac.critic.state_dict(),
+                "population": None if population is None else population.state_dict()}, path)
+
+
+def load_checkpoint(path, device="cpu"):
+    """Load a --save-model checkpoint safely (weights_only=True); returns (rl_actor, elite_actor or None, critic)."""
+    ckpt = torch.load(path, map_location=device, weights_only=True)
+    args = ckpt["args"]
+    new_actor = lambda n: Actor(n, ckpt["obs_dim"], ckpt["act_dim"], args["actor_hidden"], ckpt["action_low"],
+                                ckpt["action_high"]).to(device)
+    rl_actor = new_actor(1)
+    rl_actor.load_state_dict(ckpt["rl_actor"])
+    elite = None
+    if ckpt["population"] is not None and ckpt["elite_index"] is not None:
+        population = new_actor(args["pop_size"])
+        population.load_state_dict(ckpt["population"])
+        elite = new_actor(1)
+        copy_member(elite, 0, population, ckpt["elite_index"])
+    critic = EnsembleCritic(args["num_q"], ckpt["obs_dim"], ckpt["act_dim"], args["critic_hidden"],
+                            args["critic_layers"]).to(device)
+    critic.load_state_dict(ckpt["critic"])
+    return rl_actor, elite, critic
+
+
+def evaluate_checkpoint(args: Args) -> dict:
+    if not os.path.isfile(args.evaluate_checkpoint):
+        fail(f"--evaluate-checkpoint {args.evaluate_checkpoint}: no such file (it is written by --save-model)")
+    rl_actor, elite, _ = load_checkpoint(args.evaluate_checkpoint)
+    envs = [make_env(args.env_id, args.seed + 10_000 + j) for j in range(args.eval_episodes)]
+    result = {"rl_return": evaluate(rl_actor, envs, "cpu")}
+    if elite is not None:
+        result["elite_return"] = evaluate(elite, envs, "cpu")
+    print("evaluation " + json.dumps(result))
+    return result
+
+
+# ---------------------------------------------------------------- training loop
+def main(args: Args) -> dict:
+    validate_args(args)
+    if args.evaluate_checkpoint:
+        return evaluate_checkpoint(args)
+    run_name = f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    torch.use_deterministic_algorithms(args.torch_deterministic, warn_only=True)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    rng = np.random.default_rng(args.seed)  # the EA's and the random phase's draws
+
+    env = make_env(args.env_id, args.seed)
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    low, high = env.action_space.low, env.action_space.high
+    pop_envs = [make_env(args.env_id, args.seed + 1 + i) for i in range(args.pop_size)]
+    video_dir = f"videos/{run_name}" if args.capture_video else None
+    eval_envs = [make_env(args.env_id, args.seed + 10_000 + j, video_dir if j == 0 else None)
+                 for j in range(args.eval_episodes)]
+    bias_env = make_env(args.env_id, args.seed + 20_000) if args.bias_eval_freq else None
+
+    writer = SummaryWriter(f"{args.log_dir}/{run_name}")
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+    buffer = ReplayBuffer(args.buffer_size, obs_dim, act_dim, args.var_history, device)  # Alg. 1 l.5
+    sac = EnsembleSAC(obs_dim, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
+    population, distill_optimizer, elite = None, None, None
+    if args.pop_size:  # Alg. 1 l.4
+        population = Actor(args.pop_size, obs_dim, act_dim, args.actor_hidden, low, high).to(device)
+        distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
+
+    global_step, rl_frames, pop_frames_total, generation = 0, 0, 0, 0
+    next_eval = args.eval_freq or math.inf
+    next_bias = args.bias_eval_freq or math.inf
+    next_print = args.print_freq or math.inf
+    start_time, learning_start_time, learning_start_step = time.time(), None, None
+    eval_history, last_eval = [], float("nan")
+    episode_return, episode_length = 0.0, 0
+
+    def run_evaluation():
+        nonlocal last_eval
+        rl_return = evaluate(sac.actor, eval_envs, device)
+        writer.add_scalar("eval/rl_return", rl_return, global_step)
+        best = rl_return
+        record = {"frames": global_step, "rl_return": rl_return}
+        if elite is not None:
+            elite_return = evaluate(population, eval_envs, device, members=[elite])
+            writer.add_scalar("eval/elite_return", elite_return, global_step)
+            writer.add_scalar("eval/elite_beats_rl", float(elite_return > rl_return), global_step)
+            best = max(best, elite_return)
+            record["elite_return"] = elite_return
+        writer.add_scalar("eval/return", best, global_step)  # the max, as ERL-Re2 reports
+        record["return"] = last_eval = best
+        eval_history.append(record)
+
+    def count_frames(n):
+        """Every env frame passes here: the budget, evaluations, diagnostics and progress are all counted in it."""
+        nonlocal global_step, next_eval, next_bias, next_print, learning_start_time, learning_start_step
+        global_step += n
+        if learning_start_time is None and global_step >= args.learning_starts:
+            learning_start_time, learning_start_step = time.time(), global_step
+        if global_step >= next_eval:
+            run_evaluation()
+            next_eval += args.eval_freq
+        if global_step >= next_bias and buffer.size >= args.learning_starts:
+            bias = q_bias(sac.actor, sac.critic, bias_env, args.gamma, device)
+            if bias is not None:
+                writer.add_scalar("q/bias", bias[0], global_step)
+                writer.add_scalar("q/normalized_bias", bias[1], global_step)
+            next_bias += args.bias_eval_freq
+        if global_step >= next_print:
+            elapsed = time.time() - start_time
+            fps = global_step / elapsed
+            eta = (args.total_timesteps - global_step) / max(fps, 1e-9)
+            print(f"frames {global_step}/{args.total_timesteps} | {fps:.0f} frames/s | last eval {last_eval:.1f} | "
+                  f"ETA {int(eta // 3600)}h{int(eta % 3600 // 60):02d}m{int(eta % 60):02d}s", flush=True)
+            next_print += args.print_freq
+
+    def store_rl_step(ids, obs, next_obs, actions, rewards, terminated):
+        """Alg. 1 l.7-11 for the RL actor, then one SAC update per frame once learning has started."""
+        nonlocal rl_frames, episode_return, episode_length
+        buffer.add(obs, next_obs, actions, rewards, terminated)
+        rl_frames += 1
+        episode_return, episode_length = episode_return + float(rewards[0]), episode_length + 1
+        count_frames(1)
+        if global_step >= args.learning_starts:
+            sac.update(args.batch_size)
+
+    rl_policy = actor_policy(sac.actor, device, deterministic=False)
+    random_policy = lambda obs: rng.uniform(low, high, size=(len(obs), act_dim)).astype(np.float32)
+
+    while global_step < args.total_timesteps:
+        pop_frames = 0
+        if population is not None and global_step >= args.learning_starts:
+            # (a) every member plays its episodes; their frames go into the shared buffer (Alg. 1 l.7-11)
+            member_rows = [[] for _ in range(args.pop_size)]
+
+            def store_population_step(ids, obs, next_obs, actions, rewards, terminated):
+                rows = buffer.add(obs, next_obs, actions, rewards, terminated)
+                for member, row in zip(ids, rows):
+                    member_rows[member].append(row)
+                count_frames(len(ids))
+
+            returns, pop_frames = play_episodes(
+                pop_envs, actor_policy(population, device, deterministic=False, one_member_per_env=True),
+                args.episodes_per_member, args.total_timesteps - global_step, store_population_step)
+            pop_frames_total += pop_frames
+            # (b) fitness: mean return, plus (with probability q_fitness_prob) the mean ensemble Q of the members'
+            # (s, a), the paper's "both evaluation methods simultaneously" (Alg. 1 l.23)
+            fitness = np.array([np.mean(r) for r in returns])
+            q_fitness = rng.random() < args.q_fitness_prob
+            if q_fitness:
+                with torch.no_grad():
+                    for member, rows in enumerate(member_rows):
+                        if rows:
+                            rows = torch.stack(rows)
+                            fitness[member] += float(sac.critic(buffer.obs[rows], buffer.actions[rows]).mean())
+            # (c) rank, keep the elite, select survivors, refill with copies of elite and RL actor (l.24-25)
+            elites, survivors, replaced = select_next_generation(fitness, args.num_elites, args.tournament_size, rng)
+            elite = elites[0]
+            refill_population(population, sac.actor, elites, replaced, distill_optimizer)
+            # (d) distillation mutation of every member except the kept elites (l.26)
+            students = survivors + replaced
+            teacher_is_elite = rng.random(len(students)) < args.teacher_elite_prob
+            if args.mutation != "gaussian":
+                first_loss, last_loss = distill(population, students, teacher_is_elite, elite, sac.actor, buffer,
+                                                distill_optimizer, args.distill_steps, args.distill_batch_size)
+                writer.add_scalar("ea/distill_loss", float(last_loss.mean()), global_step)
+                writer.add_scalar("ea/distill_loss_before", float(first_loss.mean()), global_step)
+                writer.add_scalar("ea/teacher_is_rl", float(np.mean(~teacher_is_elite)), global_step)
+            mutation_size = mutate(population, students, args.mutation, args.mutation_scale)
+            generation += 1
+            writer.add_scalar("ea/mutation_size", float(mutation_size.mean()), global_step)
+            writer.add_scalar("ea/fitness_max", float(fitness.max()), global_step)
+            writer.add_scalar("ea/fitness_mean", float(fitness.mean()), global_step)
+            writer.add_scalar("ea/return_max", float(max(np.mean(r) for r in returns)), global_step)
+            writer.add_scalar("ea/q_fitness", float(q_fitness), global_step)
+            writer.add_scalar("ea/generation", generation, global_step)
+
+        # (e) the RL actor plays one episode, one SAC update (batch `batch_size`) per frame (Alg. 1 l.12-22)
+        episode_return, episode_length = 0.0, 0
+        play_episodes([env], lambda obs: (random_policy if global_step < args.learning_starts else rl_policy)(obs),
+                      frame_budget=args.total_timesteps - global_step, on_step=store_rl_step)
+        writer.add_scalar("charts/episodic_return", episode_return, global_step)
+        writer.add_scalar("charts/episodic_length", episode_length, global_step)
+        # (f) as many more updates as the population played frames, with the dynamic batch size
+        batch = dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch \
+            else args.batch_size
+        for _ in range(pop_frames):
+            sac.update(batch)
+        if sac.stat_sums:
+            for key, value in sac.pop_stats().items():
+                writer.add_scalar(key, value, global_step)
+            writer.add_scalar("charts/dynamic_batch_size", batch, global_step)
+        writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
+
+    learning_sps = None
+    if learning_start_time is not None and global_step > learning_start_step:
+        learning_sps = (global_step - learning_start_step) / (time.time() - learning_start_time)
+    if not eval_history or eval_history[-1]["frames"] != global_step:
+        run_evaluation()
+    summary = {"frames": global_step, "rl_frames": rl_frames, "population_frames": pop_frames_total,
+               "generations": generation, "updates": sac.num_updates, "learning_sps": learning_sps,
+               "final_return": last_eval, "eval_history": eval_history, "run_name": run_name}
+    if args.save_model:
+        path = f"{args.log_dir}/{run_name}/erltd.pt"
+        save_checkpoint(path, sac, population, elite, obs_dim, act_dim, args)
+        summary["model_path"] = path
+        print(f"model saved to {path}")
+    print("summary " + json.dumps(summary), flush=True)
+    for e in [env, *pop_envs, *eval_envs] + ([bias_env] if bias_env else []):
+        e.close()
+    writer.close()
+    return summary
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
