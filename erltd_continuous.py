@@ -425,7 +425,7 @@ class EnsembleSAC:
     def pop_stats(self) -> dict:
         """Means of the update statistics since the last call (the one host sync of logging)."""
         out = {key: float(total) / count for key, (total, count) in self.stat_sums.items()}
-        out["losses/alpha"] = float(self.log_alpha.exp())
+        out["losses/alpha"] = float(self.log_alpha.detach().exp())
         self.stat_sums = {}
         return out
 

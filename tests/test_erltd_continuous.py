@@ -1,0 +1,422 @@
+"""The specification of ERL-TD on SAC, as tests: hand-computed expectations for every piece of the algorithm, then
+tiny end-to-end runs of the script."""
+import dataclasses
+import glob
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+import erltd_continuous as erl
+from conftest import ROOT
+
+
+# ---------------------------------------------------------------- truncated-variance backup, eq. (2)-(4)
+def test_spread_is_std_by_default_and_variance_on_request():
+    q_next = torch.tensor([[1.0, 5.0], [3.0, 5.0]])  # K = 2 critics, 2 transitions
+    assert torch.allclose(erl.ensemble_spread(q_next), torch.tensor([math.sqrt(2.0), 0.0]))
+    assert torch.allclose(erl.ensemble_spread(q_next, "var"), torch.tensor([2.0, 0.0]))
+
+
+def test_penalty_exponent_splits_at_sigma_one():
+    sigma = torch.tensor([4.0, 1.0, 0.25])
+    penalty = erl.overestimation_penalty(sigma, alpha_hi=0.5, alpha_lo=2.0)
+    # sigma > 1 uses alpha_hi, sigma <= 1 (1 included) uses alpha_lo
+    assert torch.allclose(penalty, torch.tensor([2.0, 1.0, 0.0625]))
+
+
+def test_truncation_turns_the_penalty_on_above_the_threshold_and_off_below():
+    sigma = torch.tensor([2.0, 2.0, 0.5, 0.5])
+    history_std = torch.tensor([0.30, 0.27, 0.29, 0.10])
+    penalty = erl.truncated_variance_penalty(sigma, history_std, var_threshold=0.28, alpha_hi=0.9, alpha_lo=1.0)
+    assert torch.allclose(penalty, torch.tensor([2.0 ** 0.9, 0.0, 0.5, 0.0]))
+
+
+def test_tv_target_by_hand():
+    # two transitions, K = 4 target values each
+    q_next = torch.tensor([[10.0, 1.0], [12.0, 1.0], [14.0, 1.0], [16.0, 1.0]])
+    sigma = erl.ensemble_spread(q_next)  # std([10,12,14,16]) = sqrt(20/3), std([1,1,1,1]) = 0
+    history_std = torch.tensor([0.5, 0.5])
+    value, penalty = erl.next_state_value(q_next, sigma, history_std, "tv", 0.28, 0.9, 1.0)
+    expected_penalty = math.sqrt(20 / 3) ** 0.9
+    assert penalty[0].item() == pytest.approx(expected_penalty, rel=1e-6) and penalty[1].item() == 0.0
+    y = erl.bellman_target(reward=torch.tensor([1.0, 2.0]), terminated=torch.tensor([0.0, 1.0]), gamma=0.99,
+                           value_next=value, next_log_prob=torch.tensor([-1.0, 3.0]), alpha=torch.tensor(0.2))
+    # y = r + gamma (1 - done) (mean - penalty - alpha log pi); the terminal transition keeps only its reward
+    assert y[0].item() == pytest.approx(1.0 + 0.99 * (13.0 - expected_penalty + 0.2), rel=1e-6)
+    assert y[1].item() == pytest.approx(2.0)
+
+
+def test_every_backup_mode():
+    q_next = torch.tensor([[3.0], [1.0], [2.0], [6.0]])  # mean 3, min 1
+    sigma = erl.ensemble_spread(q_next)  # sqrt(14/3) > 1
+    stable, moving = torch.tensor([0.1]), torch.tensor([0.9])
+    over = math.sqrt(14 / 3) ** 0.9
+    value = lambda mode, hist, redq=None: erl.next_state_value(q_next, sigma, hist, mode, 0.28, 0.9, 1.0, redq)[0].item()
+    assert value("tv", moving) == pytest.approx(3.0 - over)
+    assert value("tv", stable) == pytest.approx(3.0)
+    assert value("mean", moving) == pytest.approx(3.0)  # NV: never a penalty
+    assert value("var", stable) == pytest.approx(3.0 - over)  # NT: penalty even when stable
+    assert value("min", moving) == pytest.approx(1.0)  # clipped double-Q over the ensemble
+    assert value("redq", moving, torch.tensor([0, 3])) == pytest.approx(3.0)  # min over the drawn pair only
+    assert value("redq", moving, torch.tensor([2, 1])) == pytest.approx(1.0)
+
+
+# ---------------------------------------------------------------- replay buffer and sigma histories
+def filled_buffer(n=6, history_len=3):
+    buffer = erl.ReplayBuffer(10, obs_dim=2, act_dim=1, history_len=history_len, device=torch.device("cpu"))
+    rows = np.arange(n, dtype=np.float32)
+    buffer.add(np.stack([rows, rows], 1), np.stack([rows, rows], 1) + 1, rows[:, None], rows, np.zeros(n))
+    return buffer
+
+
+def test_history_ring_advances_only_for_sampled_transitions():
+    buffer = filled_buffer()
+    sampled = torch.tensor([1, 4])
+    buffer.push_sigma(sampled, torch.tensor([0.5, 0.7]))
+    assert buffer.sigma_count.tolist()[:6] == [0, 1, 0, 0, 1, 0]
+    assert buffer.sigma_history[1].tolist() == pytest.approx([0.5, 0.0, 0.0])
+    assert buffer.sigma_history[4].tolist() == pytest.approx([0.7, 0.0, 0.0])
+    assert buffer.sigma_history[[0, 2, 3, 5]].abs().sum().item() == 0.0
+
+
+def test_history_ring_wraps_and_returns_the_std_of_the_last_L_values():
+    buffer = filled_buffer(history_len=3)
+    idx = torch.tensor([2])
+    for sigma in [1.0, 2.0, 3.0]:
+        buffer.push_sigma(idx, torch.tensor([sigma]))
+    history_std = buffer.push_sigma(idx, torch.tensor([7.0]))  # overwrites the oldest value, 1.0
+    assert sorted(buffer.sigma_history[2].tolist()) == pytest.approx([2.0, 3.0, 7.0])
+    assert history_std.item() == pytest.approx(float(np.std([2.0, 3.0, 7.0], ddof=1)), rel=1e-6)
+    # a fresh history is all zeros, so its std starts at sigma / sqrt(L)-ish, not zero
+    assert buffer.push_sigma(torch.tensor([0]), torch.tensor([3.0])).item() == pytest.approx(
+        float(np.std([3.0, 0.0, 0.0], ddof=1)), rel=1e-6)
+
+
+def test_a_new_transition_overwriting_an_old_one_starts_with_an_empty_history():
+    buffer = erl.ReplayBuffer(2, 1, 1, 3, torch.device("cpu"))
+    for _ in range(2):
+        buffer.add(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), np.zeros(1), np.zeros(1))
+    buffer.push_sigma(torch.tensor([0, 1]), torch.tensor([5.0, 5.0]))
+    buffer.add(np.ones((1, 1)), np.ones((1, 1)), np.ones((1, 1)), np.ones(1), np.zeros(1))  # ring: replaces row 0
+    assert buffer.size == 2 and buffer.obs[0].item() == 1.0
+    assert buffer.sigma_count.tolist() == [0, 1] and buffer.sigma_history[0].abs().sum().item() == 0.0
+
+
+def test_a_sac_update_advances_exactly_the_histories_it_sampled():
+    torch.manual_seed(0)
+    args = erl.Args(batch_size=1, num_q=3, critic_hidden=8, critic_layers=1, actor_hidden=8)
+    buffer = erl.ReplayBuffer(20, 3, 2, args.var_history, torch.device("cpu"))
+    buffer.add(np.random.randn(10, 3), np.random.randn(10, 3), np.random.uniform(-1, 1, (10, 2)), np.ones(10),
+               np.zeros(10))
+    sac = erl.EnsembleSAC(3, 2, -np.ones(2), np.ones(2), args, buffer, torch.device("cpu"))
+    sac.update(1)
+    assert int(buffer.sigma_count.sum()) == 1 and int((buffer.sigma_history != 0).sum()) == 1
+
+
+def test_dynamic_batch_formula():
+    assert erl.dynamic_batch_size(0, 1_000_000) == 32
+    assert erl.dynamic_batch_size(10_000, 1_000_000) == 34  # int(2.56) + 32
+    assert erl.dynamic_batch_size(500_000, 1_000_000) == 160
+    assert erl.dynamic_batch_size(1_000_000, 1_000_000) == 288
+    assert erl.dynamic_batch_size(50, 100, batch_size=64) == 64
+
+
+# ---------------------------------------------------------------- networks
+def test_batched_ensemble_equals_k_independent_mlps():
+    torch.manual_seed(0)
+    k, obs_dim, act_dim, hidden = 3, 5, 2, 16
+    critic = erl.EnsembleCritic(k, obs_dim, act_dim, hidden, layers=2)
+    with torch.no_grad():  # give the LayerNorms non-trivial affine parameters
+        for p in list(critic.norm_weight) + list(critic.norm_bias):
+            p.normal_()
+    obs, action = torch.randn(7, obs_dim), torch.randn(7, act_dim)
+    q = critic(obs, action)
+    assert q.shape == (k, 7)
+    for i in range(k):
+        mlp = []
+        for layer, w, b in zip(critic.hidden, critic.norm_weight, critic.norm_bias):
+            linear = nn.Linear(layer.weight.shape[1], layer.weight.shape[2])
+            norm = nn.LayerNorm(layer.weight.shape[2])
+            with torch.no_grad():
+                linear.weight.copy_(layer.weight[i].T), linear.bias.copy_(layer.bias[i, 0])
+                norm.weight.copy_(w[i, 0]), norm.bias.copy_(b[i, 0])
+            mlp += [linear, norm, nn.LeakyReLU()]
+        out = nn.Linear(hidden, 1)
+        with torch.no_grad():
+            out.weight.copy_(critic.out.weight[i].T), out.bias.copy_(critic.out.bias[i, 0])
+        expected = nn.Sequential(*mlp, out)(torch.cat([obs, action], -1)).squeeze(-1)
+        assert torch.allclose(q[i], expected, atol=1e-5)
+
+
+def test_actor_draws_noise_per_sample_and_corrects_the_log_prob_for_tanh():
+    torch.manual_seed(0)
+    actor = erl.Actor(1, 3, 2, 16, action_low=[-2.0, -2.0], action_high=[2.0, 2.0])
+    obs = torch.randn(1, 1, 3).expand(1, 500, 3)  # the same state 500 times
+    action, log_prob, mean_action = actor.sample(obs)
+    assert action.std(1).min() > 0  # per-sample noise (the authors share one z across the batch)
+    assert (action.abs() <= 2.0).all()
+    # density of a = 2 tanh(u), u ~ N(m, s): check against torch's transformed distribution
+    mean, log_std = actor(obs)
+    base = torch.distributions.Normal(mean, log_std.exp())
+    u = torch.atanh((action / 2.0).clamp(-0.999999, 0.999999))
+    expected = (base.log_prob(u) - torch.log(2.0 * (1 - torch.tanh(u) ** 2))).sum(-1)
+    assert torch.allclose(log_prob, expected, atol=1e-3)
+    assert torch.allclose(mean_action, 2.0 * torch.tanh(mean))
+
+
+def test_population_forward_is_each_member_alone():
+    torch.manual_seed(0)
+    population = erl.Actor(4, 3, 2, 8, [-1, -1], [1, 1])
+    obs = torch.randn(4, 6, 3)
+    noise = torch.randn(4, 6, 2)
+    together = population.sample(obs, noise)[0]
+    for m in range(4):
+        alone = population.sample(obs[m:m + 1], noise[m:m + 1], members=[m])[0]
+        assert torch.allclose(together[m], alone[0], atol=1e-6)
+
+
+# ---------------------------------------------------------------- population
+def make_population(n=4, obs_dim=3, act_dim=2, hidden=32, seed=0):
+    torch.manual_seed(seed)
+    population = erl.Actor(n, obs_dim, act_dim, hidden, [-1] * act_dim, [1] * act_dim)
+    rl_actor = erl.Actor(1, obs_dim, act_dim, hidden, [-1] * act_dim, [1] * act_dim)
+    buffer = erl.ReplayBuffer(500, obs_dim, act_dim, 15, torch.device("cpu"))
+    buffer.add(np.random.randn(500, obs_dim), np.random.randn(500, obs_dim), np.zeros((500, act_dim)),
+               np.zeros(500), np.zeros(500))
+    return population, rl_actor, buffer
+
+
+def member_params(actor, m):
+    return [p[m].detach().clone() for p in actor.parameters()]
+
+
+def distance(population, m, teacher, teacher_member, states, noise):
+    with torch.no_grad():
+        a = population.sample(states, noise, members=[m])[0]
+        b = teacher.sample(states, noise, members=[teacher_member])[0]
+    return (a - b).pow(2).mean().item()
+
+
+def test_distillation_lowers_the_student_teacher_distance_and_leaves_the_elite_alone():
+    population, rl_actor, buffer = make_population()
+    optimizer = erl.PerMemberAdam(population.parameters(), lr=1e-3)
+    states, noise = torch.randn(1, 256, 3), torch.randn(1, 256, 2)
+    students, teacher_is_elite, elite = [1, 2, 3], np.array([False, True, False]), 0
+    before = [distance(population, 1, rl_actor, 0, states, noise), distance(population, 2, population, 0, states, noise)]
+    elite_before = member_params(population, elite)
+    first, last = erl.distill(population, students, teacher_is_elite, elite, rl_actor, buffer, optimizer,
+                              steps=60, batch_size=64)
+    after = [distance(population, 1, rl_actor, 0, states, noise), distance(population, 2, population, 0, states, noise)]
+    assert after[0] < 0.5 * before[0] and after[1] < 0.5 * before[1]
+    assert (last < first).all()
+    assert all(torch.equal(a, b) for a, b in zip(elite_before, member_params(population, elite)))
+    # the last batch's gradient is kept for the mutation, zero on the elite's rows
+    assert population.fc1.weight.grad[students].abs().sum() > 0 and population.fc1.weight.grad[elite].abs().sum() == 0
+
+
+def test_per_member_adam_matches_torch_adam_and_resets_per_member():
+    torch.manual_seed(0)
+    stacked = nn.Parameter(torch.randn(3, 4, 5))
+    single = nn.Parameter(stacked[1].detach().clone())
+    mine, reference = erl.PerMemberAdam([stacked], lr=1e-2), torch.optim.Adam([single], lr=1e-2)
+    for _ in range(5):
+        g = torch.randn(4, 5)
+        stacked.grad = torch.zeros(3, 4, 5)
+        stacked.grad[1] = g
+        single.grad = g.clone()
+        mine.step(torch.tensor([1]))
+        reference.step()
+    assert torch.allclose(stacked[1], single, atol=1e-6)
+    assert mine.steps.tolist() == [0.0, 5.0, 0.0]
+    mine.reset([1])
+    assert mine.steps.tolist() == [0.0, 0.0, 0.0] and mine.m[0][1].abs().sum() == 0
+
+
+def set_known_gradients(population, seed=1):
+    gen = torch.Generator().manual_seed(seed)
+    for p in population.parameters():
+        p.grad = torch.randn(p.shape, generator=gen)
+        p.grad[p.grad.abs() < 0.1] = 0.0  # some exact zeros: no gradient, no mutation there
+
+
+@pytest.mark.parametrize("mutation", ["distill", "distill-authors", "gaussian", "none"])
+def test_each_mutation_formula(mutation):
+    population, _, _ = make_population()
+    set_known_gradients(population)
+    before = [p.detach().clone() for p in population.parameters()]
+    students, scale = [1, 3], 0.1
+    torch.manual_seed(123)
+    size = erl.mutate(population, students, mutation, scale)
+    # replay the formula by hand with the same noise
+    torch.manual_seed(123)
+    names = dict(population.named_parameters())
+    touched = {"distill": ["fc1.weight", "fc2.weight", "mean_head.weight", "log_std_head.weight"],
+               "gaussian": ["fc1.weight", "fc2.weight", "mean_head.weight", "log_std_head.weight"],
+               "distill-authors": ["log_std_head.weight"], "none": []}[mutation]
+    expected = {name: p.detach().clone() for name, p in zip(names, before)}
+    for name in touched:
+        w, g = expected[name][students], names[name].grad[students]
+        if mutation == "gaussian":
+            delta = torch.randn_like(w) * scale * w.abs()
+        else:
+            eps = torch.randn_like(g) * scale * g.abs()
+            delta = g + eps.abs() if mutation == "distill-authors" else torch.sign(g) * eps.abs()
+        expected[name][students] = w + delta
+    for name, p in names.items():
+        assert torch.allclose(p.detach(), expected[name]), name
+        for m in (0, 2):  # non-students never change
+            assert torch.equal(p[m].detach(), dict(zip(names, before))[name][m])
+    if mutation == "distill":  # moves along sign(g), not at all where g = 0
+        d = names["fc2.weight"][students] - dict(zip(names, before))["fc2.weight"][students]
+        g = names["fc2.weight"].grad[students]
+        assert ((d * g) >= 0).all() and (d[g == 0] == 0).all() and (d[g != 0] != 0).any()
+    assert (size > 0).all() if mutation != "none" else (size == 0).all()
+
+
+def test_selection_keeps_the_elite_and_replaces_with_copies_of_elite_then_rl_actor():
+    population, rl_actor, _ = make_population(n=5)
+    fitness = np.array([1.0, 9.0, 3.0, -2.0, 0.0])
+    elites, survivors, replaced = erl.select_next_generation(fitness, 1, 3, np.random.default_rng(0))
+    assert elites == [1]
+    assert sorted(survivors + replaced) == [0, 2, 3, 4] and not set(survivors) & set(replaced)
+    assert replaced, "with 4 tournaments among 5, someone is not picked for this seed"
+    optimizer = erl.PerMemberAdam(population.parameters(), lr=1e-3)
+    erl.refill_population(population, rl_actor, elites, replaced, optimizer)
+    assert all(torch.equal(a, b) for a, b in zip(member_params(population, replaced[0]), member_params(population, 1)))
+    for m in replaced[1:]:
+        assert all(torch.equal(a, b) for a, b in zip(member_params(population, m), member_params(rl_actor, 0)))
+
+
+def test_tournament_winners_are_better_ranked_on_average():
+    rng = np.random.default_rng(0)
+    fitness = np.arange(10.0)  # member 9 is best
+    counts = np.zeros(10)
+    for _ in range(500):
+        _, survivors, _ = erl.select_next_generation(fitness, 1, 3, rng)
+        counts[survivors] += 1
+    assert counts[9] == 0  # the elite is never listed as a survivor: it is kept apart
+    assert counts[8] > counts[4] > counts[0]
+
+
+def test_the_elite_survives_a_generation_unchanged():
+    population, rl_actor, buffer = make_population(n=5)
+    optimizer = erl.PerMemberAdam(population.parameters(), lr=1e-4)
+    fitness = np.array([0.0, 1.0, 5.0, 2.0, 3.0])
+    elites, survivors, replaced = erl.select_next_generation(fitness, 1, 3, np.random.default_rng(1))
+    elite_before = member_params(population, elites[0])
+    erl.refill_population(population, rl_actor, elites, replaced, optimizer)
+    students = survivors + replaced
+    erl.distill(population, students, np.array([True] * len(students)), elites[0], rl_actor, buffer, optimizer, 3, 16)
+    erl.mutate(population, students, "distill", 0.1)
+    assert elites == [2]
+    assert all(torch.equal(a, b) for a, b in zip(elite_before, member_params(population, 2)))
+    assert not all(torch.equal(a, b) for a, b in zip(member_params(population, students[0]), elite_before))
+
+
+# ---------------------------------------------------------------- the script end to end (tiny budgets)
+def tiny_args(**overrides):
+    base = dict(total_timesteps=1200, learning_starts=400, buffer_size=5000, batch_size=32, num_q=3,
+                critic_hidden=32, critic_layers=1, actor_hidden=32, pop_size=3, distill_steps=2,
+                distill_batch_size=16, eval_freq=600, eval_episodes=2, bias_eval_freq=600, print_freq=0,
+                threads=1, cuda=False, log_dir=os.path.join(ROOT, "runs", "tests"))
+    base.update(overrides)
+    return erl.Args(**base)
+
+
+@pytest.fixture(scope="module")
+def erltd_run():
+    return erl.main(tiny_args(save_model=True))
+
+
+def test_frames_count_every_actor_and_the_budget_is_exact(erltd_run):
+    s = erltd_run
+    assert s["frames"] == 1200
+    assert s["rl_frames"] + s["population_frames"] == s["frames"] and s["population_frames"] > 0
+    assert s["generations"] >= 1
+    # one update per RL frame from learning_starts on, plus one per population frame (dynamic batch)
+    assert s["updates"] == s["rl_frames"] - 400 + 1 + s["population_frames"]
+
+
+def test_evaluation_reports_rl_actor_elite_and_their_max(erltd_run):
+    history = erltd_run["eval_history"]
+    # evaluations fall on the first frame at or past each multiple of --eval-freq (the population steps 3 at once)
+    assert 600 <= history[0]["frames"] < 603 and history[-1]["frames"] == 1200 and len(history) == 2
+    for h in history:
+        assert h["return"] == max(h["rl_return"], h["elite_return"])
+
+
+def test_tensorboard_has_every_required_scalar(erltd_run):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    run_dir = os.path.join(ROOT, "runs", "tests", erltd_run["run_name"])
+    events = EventAccumulator(run_dir)
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    required = {"eval/return", "eval/rl_return", "eval/elite_return", "charts/episodic_return", "charts/SPS",
+                "losses/qf_loss", "losses/actor_loss", "losses/alpha", "q/sigma_mean", "q/truncation_fraction",
+                "q/penalty_mean", "q/bias", "q/normalized_bias", "ea/fitness_max", "ea/fitness_mean",
+                "ea/teacher_is_rl", "ea/distill_loss", "ea/mutation_size"}
+    assert required <= tags, required - tags
+    assert "hyperparameters/text_summary" in events.Tags()["tensors"]
+
+
+def test_saved_model_loads_with_weights_only_and_evaluates(erltd_run):
+    path = erltd_run["model_path"]
+    rl_actor, elite, critic = erl.load_checkpoint(path)  # torch.load(..., weights_only=True) inside
+    assert elite is not None and critic.num_q == 3
+    result = erl.main(tiny_args(evaluate_checkpoint=path))
+    assert set(result) == {"rl_return", "elite_return"} and all(np.isfinite(list(result.values())))
+
+
+def test_plain_sac_mode_without_population():
+    s = erl.main(tiny_args(pop_size=0, num_q=2, backup="min", total_timesteps=800, bias_eval_freq=0))
+    assert s["frames"] == 800 and s["population_frames"] == 0 and s["generations"] == 0
+    assert s["updates"] == 800 - 400 + 1
+    assert all("elite_return" not in h for h in s["eval_history"])
+
+
+@pytest.mark.parametrize("overrides", [dict(backup="redq", num_q=4), dict(mutation="gaussian"),
+                                       dict(mutation="distill-authors", backup="var", spread="var"),
+                                       dict(mutation="none", backup="mean", num_q=1, episodes_per_member=2)])
+def test_variants_run(overrides):
+    s = erl.main(tiny_args(total_timesteps=700, eval_freq=0, bias_eval_freq=0, **overrides))
+    assert s["frames"] == 700 and s["population_frames"] > 0 and np.isfinite(s["final_return"])
+
+
+def test_same_seed_same_learning_curve():
+    runs = [erl.main(tiny_args(total_timesteps=900, bias_eval_freq=0, eval_freq=300, seed=3)) for _ in range(2)]
+    assert runs[0]["eval_history"] == runs[1]["eval_history"]
+    other = erl.main(tiny_args(total_timesteps=900, bias_eval_freq=0, eval_freq=300, seed=4))
+    assert other["eval_history"] != runs[0]["eval_history"]
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--env-id", "NoSuchEnv-v0"], "cannot make --env-id NoSuchEnv-v0"),
+    (["--env-id", "CartPole-v1"], "Discrete action space"),
+    (["--num-q", "1"], "--backup tv needs an ensemble"),
+    (["--pop-size", "1"], "leaves no student"),
+    (["--batch-size", "-3"], "--batch-size is -3"),
+    (["--pop-size", "-1"], "--pop-size is -1"),
+    (["--q-fitness-prob", "1.5"], "a probability"),
+    (["--evaluate-checkpoint", "missing.pt"], "no such file"),
+])
+def test_bad_input_exits_with_one_line(flags, message):
+    result = subprocess.run([sys.executable, "-W", "ignore", os.path.join(ROOT, "erltd_continuous.py"), *flags],
+                            capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert result.returncode != 0
+    assert "Traceback" not in result.stderr
+    lines = [line for line in result.stderr.strip().splitlines() if line.strip()]
+    assert len(lines) == 1 and message in lines[0], result.stderr
+
+
+def test_args_have_a_docstring_for_every_flag():
+    source = open(os.path.join(ROOT, "erltd_continuous.py")).read()
+    for field in dataclasses.fields(erl.Args):
+        after = source.split(f"    {field.name}: ", 1)[1].splitlines()[1].strip()
+        assert after.startswith('"""'), field.name
