@@ -171,13 +171,14 @@ def make_env(env_id: str, seed: int, video_dir: Optional[str] = None) -> gym.Env
              f"continuous (Box) actions")
     if not isinstance(env.observation_space, gym.spaces.Box) or len(env.observation_space.shape) != 1:
         fail(f"--env-id {env_id} does not give flat vector observations; this script is for state inputs")
-    if video_dir:
-        try:
-            env = gym.wrappers.RecordVideo(env, video_dir, episode_trigger=lambda episode: True, disable_logger=True)
-        except gym.error.DependencyNotInstalled as error:
-            fail(f"--capture-video needs moviepy ({error}); pip install moviepy")
     env.reset(seed=seed)
     env.action_space.seed(seed)
+    if video_dir:
+        try:
+            env = gym.wrappers.RecordVideo(env, video_dir, episode_trigger=lambda episode: True, name_prefix="eval",
+                                           disable_logger=True)
+        except gym.error.DependencyNotInstalled as error:
+            fail(f"--capture-video needs moviepy ({error}); pip install moviepy")
     return env
 
 

@@ -1,0 +1,107 @@
+"""Frames per second of erltd_continuous.py in its learning phase, for three configurations run one after another
+on the same machine, optionally beside CleanRL's sac_continuous_action.py as the reference:
+
+  (a) ERL-TD defaults with --critic-hidden 256 --critic-layers 2
+  (b) SAC mode: (a) with --pop-size 0 --num-q 2 --backup min
+  (c) REDQ mode: (a) with --num-q 10 --backup redq
+
+Each run plays --learning-starts random frames, then a window of --window frames of learning; frames/s is measured
+over that window only (evaluation is off). Rounds are interleaved (a, b, c, CleanRL, a, b, c, ...) so that machine
+noise hits every configuration alike; the table reports the median over rounds and ratios of medians.
+
+    python benchmark/speed.py --rounds 2
+    python benchmark/speed.py --cleanrl-python /path/venv/bin/python --cleanrl-script /path/cleanrl/sac_continuous_action.py
+
+CleanRL's script needs gymnasium 0.29.1 (its own virtual environment); it is never part of this repository. Its
+frames/s over the same window is recovered from the cumulative "SPS:" lines it prints every 100 frames.
+"""
+import argparse
+import datetime
+import json
+import os
+import platform
+import re
+import statistics
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SIZE = ["--critic-hidden", "256", "--critic-layers", "2"]
+CONFIGS = {
+    "(a) ERL-TD": SIZE,
+    "(b) SAC mode": SIZE + ["--pop-size", "0", "--num-q", "2", "--backup", "min"],
+    "(c) REDQ mode": SIZE + ["--num-q", "10", "--backup", "redq"],
+}
+
+
+def run_ours(flags, env_id, learning_starts, window, seed):
+    cmd = [sys.executable, "-W", "ignore", os.path.join(ROOT, "erltd_continuous.py"), "--env-id", env_id,
+           "--seed", str(seed), "--learning-starts", str(learning_starts),
+           "--total-timesteps", str(learning_starts + window), "--eval-freq", "0", "--eval-episodes", "1",
+           "--bias-eval-freq", "0", "--print-freq", "0", "--log-dir", os.path.join(ROOT, "benchmark", "out", "runs"),
+           *flags]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT).stdout
+    summary = json.loads(next(line for line in out.splitlines() if line.startswith("summary "))[len("summary "):])
+    return summary["learning_sps"]
+
+
+def run_cleanrl(python, script, env_id, learning_starts, window, seed):
+    cmd = [python, script, "--env-id", env_id, "--seed", str(seed), "--learning-starts", str(learning_starts),
+           "--total-timesteps", str(learning_starts + window), "--no-cuda"]
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.abspath(script))))
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=os.path.dirname(script), env=env).stdout
+    sps = [int(v) for v in re.findall(r"^SPS: (\d+)", out, flags=re.M)]
+    # the k-th line is printed at frame learning_starts + 100 k with SPS = frames / seconds since the start
+    steps = [learning_starts + 100 * (k + 1) for k in range(len(sps))]
+    (s0, v0), (s1, v1) = (steps[0], sps[0]), (steps[-1], sps[-1])
+    return (s1 - s0) / (s1 / v1 - s0 / v0)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env-id", default="Hopper-v4")
+    parser.add_argument("--learning-starts", type=int, default=5000, help="random frames before the window")
+    parser.add_argument("--window", type=int, default=3000, help="learning frames measured")
+    parser.add_argument("--rounds", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--cleanrl-python", help="python of a venv with CleanRL's dependencies (gymnasium 0.29.1)")
+    parser.add_argument("--cleanrl-script", help="path of CleanRL's cleanrl/sac_continuous_action.py")
+    parser.add_argument("--out", default=os.path.join(ROOT, "benchmark", "out", "speed.md"))
+    args = parser.parse_args()
+    if bool(args.cleanrl_python) != bool(args.cleanrl_script):
+        parser.error("--cleanrl-python and --cleanrl-script go together")
+
+    results = {name: [] for name in CONFIGS}
+    if args.cleanrl_script:
+        results["CleanRL SAC"] = []
+    for round_ in range(args.rounds):
+        for name, flags in CONFIGS.items():
+            results[name].append(run_ours(flags, args.env_id, args.learning_starts, args.window, args.seed))
+            print(f"round {round_ + 1}: {name}: {results[name][-1]:.1f} frames/s", flush=True)
+        if args.cleanrl_script:
+            results["CleanRL SAC"].append(run_cleanrl(args.cleanrl_python, args.cleanrl_script, args.env_id,
+                                                      args.learning_starts, args.window, args.seed))
+            print(f"round {round_ + 1}: CleanRL SAC: {results['CleanRL SAC'][-1]:.1f} frames/s", flush=True)
+
+    median = {name: statistics.median(v) for name, v in results.items()}
+    lines = [f"{args.env_id}, {args.window} learning frames after {args.learning_starts} random ones, "
+             f"{args.rounds} round(s), median frames/s; {datetime.date.today()}, {platform.processor() or platform.machine()}, "
+             f"{os.cpu_count()} cores", "",
+             "| configuration | frames/s | per round |", "|-|-|-|"]
+    for name, value in median.items():
+        lines.append(f"| {name} | {value:.1f} | {', '.join(f'{v:.1f}' for v in results[name])} |")
+    lines += ["", "| ratio | value |", "|-|-|"]
+    if "CleanRL SAC" in median:
+        lines.append(f"| (a) / CleanRL SAC | {median['(a) ERL-TD'] / median['CleanRL SAC']:.2f} |")
+        lines.append(f"| (b) / CleanRL SAC | {median['(b) SAC mode'] / median['CleanRL SAC']:.2f} |")
+    lines.append(f"| (a) / (c): how much slower REDQ mode is | {median['(a) ERL-TD'] / median['(c) REDQ mode']:.2f} |")
+    lines.append(f"| (a) / (b): ERL-TD against its SAC mode | {median['(a) ERL-TD'] / median['(b) SAC mode']:.2f} |")
+    text = "\n".join(lines)
+    print(text)
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    with open(args.out, "w") as f:
+        f.write(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
