@@ -2,6 +2,7 @@
 # Learning Enhanced with Truncated Variance and Distillation Mutation", AAAI 2024). Read top to bottom: arguments,
 # networks, replay buffer, truncated-variance backup, SAC learner, population and distillation mutation, main loop.
 # "Alg. 1 l.N" points at the paper's Algorithm 1, "eq. (N)" at its equations; README.md lists where we deviate.
+import ctypes
 import json
 import math
 import os
@@ -146,6 +147,8 @@ def validate_args(args: Args) -> None:
     for name in ("q_fitness_prob", "teacher_elite_prob"):
         if not 0.0 <= getattr(args, name) <= 1.0:
             fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; a probability lies in [0, 1]")
+    if not (0.0 < args.tau <= 1.0 and 0.0 <= args.gamma <= 1.0):
+        fail(f"--tau {args.tau} must lie in (0, 1] and --gamma {args.gamma} in [0, 1]")
     if args.num_q < 2 and args.backup != "mean":
         fail(f"--backup {args.backup} needs an ensemble: use --num-q 2 or more (or --backup mean with one critic)")
     if args.backup == "redq" and args.redq_subset > args.num_q:
@@ -157,6 +160,18 @@ def validate_args(args: Args) -> None:
 
 def fail(message: str) -> None:
     sys.exit(f"{os.path.basename(sys.argv[0]) or 'erltd'}: error: {message}")
+
+
+def keep_freed_memory_in_the_heap() -> None:
+    """glibc hands freed blocks over 128 KB back to the OS and page-faults them in again at the next allocation; the
+    critics' [K, batch, hidden] activations pay that on every update. Raising the thresholds makes a CPU update
+    about 25% faster (README, Speed). No-op where the C library is not glibc."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-3, 256 << 20)  # M_MMAP_THRESHOLD
+        libc.mallopt(-1, 512 << 20)  # M_TRIM_THRESHOLD
+    except (OSError, AttributeError):
+        pass
 
 
 def make_env(env_id: str, seed: int, video_dir: Optional[str] = None) -> gym.Env:
@@ -682,6 +697,7 @@ def main(args: Args) -> dict:
     torch.use_deterministic_algorithms(args.torch_deterministic, warn_only=True)
     if args.threads:
         torch.set_num_threads(args.threads)
+    keep_freed_memory_in_the_heap()
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     rng = np.random.default_rng(args.seed)  # the EA's and the random phase's draws
 
@@ -815,8 +831,9 @@ def main(args: Args) -> dict:
         episode_return, episode_length = 0.0, 0
         play_episodes([env], lambda obs: (random_policy if global_step < args.learning_starts else rl_policy)(obs),
                       frame_budget=args.total_timesteps - global_step, on_step=store_rl_step)
-        writer.add_scalar("charts/episodic_return", episode_return, global_step)
-        writer.add_scalar("charts/episodic_length", episode_length, global_step)
+        if episode_length:
+            writer.add_scalar("charts/episodic_return", episode_return, global_step)
+            writer.add_scalar("charts/episodic_length", episode_length, global_step)
         # (f) as many more updates as the population played frames, with the dynamic batch size
         batch = dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch \
             else args.batch_size

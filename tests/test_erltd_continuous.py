@@ -405,6 +405,7 @@ def test_same_seed_same_learning_curve():
     (["--pop-size", "-1"], "--pop-size is -1"),
     (["--q-fitness-prob", "1.5"], "a probability"),
     (["--evaluate-checkpoint", "missing.pt"], "no such file"),
+    (["--gamma", "1.5"], "--gamma 1.5"),
 ])
 def test_bad_input_exits_with_one_line(flags, message):
     result = subprocess.run([sys.executable, "-W", "ignore", os.path.join(ROOT, "erltd_continuous.py"), *flags],
@@ -413,6 +414,15 @@ def test_bad_input_exits_with_one_line(flags, message):
     assert "Traceback" not in result.stderr
     lines = [line for line in result.stderr.strip().splitlines() if line.strip()]
     assert len(lines) == 1 and message in lines[0], result.stderr
+
+
+def test_capture_video_writes_evaluation_videos(tmp_path, monkeypatch):
+    pytest.importorskip("moviepy")
+    monkeypatch.chdir(tmp_path)
+    erl.main(tiny_args(total_timesteps=450, eval_freq=0, eval_episodes=1, bias_eval_freq=0, capture_video=True,
+                       log_dir=str(tmp_path / "runs")))
+    videos = glob.glob(str(tmp_path / "videos" / "*" / "eval-episode-*.mp4"))
+    assert len(videos) == 2 and all(os.path.getsize(v) > 1000 for v in videos)  # the RL actor's and the elite's
 
 
 def test_args_have_a_docstring_for_every_flag():
