@@ -425,6 +425,23 @@ def test_capture_video_writes_evaluation_videos(tmp_path, monkeypatch):
     assert len(videos) == 2 and all(os.path.getsize(v) > 1000 for v in videos)  # the RL actor's and the elite's
 
 
+def test_the_issue_flag_names_parse():
+    import tyro
+    flags = ["--env-id", "Walker2d-v5", "--seed", "2", "--total-timesteps", "10", "--learning-starts", "5",
+             "--buffer-size", "100", "--gamma", "0.9", "--tau", "0.01", "--batch-size", "8", "--num-q", "5",
+             "--critic-hidden", "16", "--critic-layers", "2", "--backup", "redq", "--alpha-hi", "0.5",
+             "--alpha-lo", "0.7", "--var-threshold", "0.3", "--var-history", "10", "--pop-size", "4",
+             "--num-elites", "2", "--episodes-per-member", "2", "--q-fitness-prob", "0.5",
+             "--teacher-elite-prob", "0.3", "--distill-steps", "3", "--distill-batch-size", "32", "--distill-lr", "0.01",
+             "--mutation", "distill-authors", "--mutation-scale", "0.2", "--eval-freq", "7", "--eval-episodes", "3",
+             "--bias-eval-freq", "9", "--capture-video", "--save-model", "--no-cuda", "--no-torch-deterministic",
+             "--threads", "1", "--no-dynamic-batch", "--spread", "var"]
+    args = tyro.cli(erl.Args, args=flags)
+    assert (args.env_id, args.backup, args.mutation, args.num_elites, args.capture_video, args.cuda) == \
+        ("Walker2d-v5", "redq", "distill-authors", 2, True, False)
+    assert not args.torch_deterministic and not args.dynamic_batch and args.spread == "var"
+
+
 def test_args_have_a_docstring_for_every_flag():
     source = open(os.path.join(ROOT, "erltd_continuous.py")).read()
     for field in dataclasses.fields(erl.Args):
