@@ -1,0 +1,196 @@
+"""Run a grid of env ids x seeds x named variants of the ERL-TD scripts, each job a subprocess of the script.
+
+    python benchmark/run.py --env-ids Hopper-v4 Walker2d-v4 --seeds 1 2 3 --variants erltd sac \
+        --total-timesteps 30000 --extra "--critic-hidden 256 --critic-layers 2" --workers 2 --out benchmark/out/grid
+
+By default the jobs go to a local pool of `--workers` processes, each job with `--threads` torch threads. With
+`--ray` (a local Ray) or `--ray-address ADDRESS` (a cluster) the same jobs become Ray tasks asking for
+`--threads` CPUs and `--gpus` GPUs each; the repository is shipped to the workers as Ray's working_dir and every
+job's TensorBoard files and log come back to `--out`, so no shared file system is needed.
+
+Every job has its folder `<out>/<env>/<variant>/seed<k>/` with `log.txt`, its TensorBoard run under `runs/` and,
+once it has succeeded, `done.json` (the script's final summary). A job with `done.json` is never rerun: to resume
+a grid, run the same command again. A failed job is reported with its log path and does not stop the others.
+Read the results with `benchmark/report.py <out>`.
+"""
+import argparse
+import concurrent.futures
+import json
+import os
+import re
+import shlex
+import subprocess
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+STATE_SCRIPT, PIXEL_SCRIPT = "erltd_continuous.py", "erltd_drq_pixels.py"
+
+# Named variants: script flags on top of each script's defaults (ERL-TD). The paper's ablations and baselines.
+VARIANTS = {
+    "erltd": [],
+    "sac": ["--pop-size", "0", "--num-q", "2", "--backup", "min"],  # the SAC baseline (on pixels: plain DrQ)
+    "tv": ["--backup", "tv"],  # Fig. 7(b)
+    "mean": ["--backup", "mean"],  # Fig. 7(b) NV
+    "var": ["--backup", "var"],  # Fig. 7(b) NT
+    "double-q": ["--backup", "min", "--num-q", "2"],  # Fig. 8
+    "redq": ["--backup", "redq", "--num-q", "10"],  # Fig. 8
+    "distill": ["--mutation", "distill"],  # Fig. 7(a)
+    "gaussian": ["--mutation", "gaussian"],  # Fig. 7(a)
+    "distill-authors": ["--mutation", "distill-authors"],
+    **{f"k{k}": ["--num-q", str(k)] for k in (2, 3, 4, 5)},  # Fig. 7(c)
+}
+
+
+def script_for(env_id: str) -> str:
+    """DMC tasks are written `domain-task` (pixel script); gymnasium ids end in `-v<N>` (state script)."""
+    return STATE_SCRIPT if re.search(r"-v\d+$", env_id) else PIXEL_SCRIPT
+
+
+def job_dir(out, env_id, variant, seed):
+    return os.path.join(out, env_id, variant, f"seed{seed}")
+
+
+def job_command(env_id, variant, seed, flags, total_timesteps, threads, extra):
+    cmd = [os.path.join(ROOT, script_for(env_id)), "--env-id", env_id, "--seed", str(seed), "--exp-name", variant,
+           "--log-dir", "runs", "--threads", str(threads)]
+    if total_timesteps:
+        cmd += ["--total-timesteps", str(total_timesteps)]
+    return cmd + flags + extra
+
+
+def run_job(cmd, workdir):
+    """Run one job in `workdir` (its log goes to log.txt); returns (exit code, the script's summary or None)."""
+    os.makedirs(workdir, exist_ok=True)
+    with open(os.path.join(workdir, "log.txt"), "w") as log:
+        rc = subprocess.run([sys.executable, "-W", "ignore", *cmd], stdout=log, stderr=subprocess.STDOUT,
+                            cwd=workdir).returncode
+    summary = None
+    with open(os.path.join(workdir, "log.txt")) as log:
+        for line in log:
+            if line.startswith("summary "):
+                summary = json.loads(line[len("summary "):])
+    return rc, summary
+
+
+def run_job_on_ray_worker(cmd, relative_cmd_root):
+    """Ray task body: run the job in a scratch folder on the worker; return its exit code, summary and files."""
+    import tempfile
+
+    workdir = tempfile.mkdtemp(prefix="erltd-job-")
+    cmd = [os.path.join(os.getcwd(), relative_cmd_root, os.path.basename(cmd[0]))] + cmd[1:]
+    rc, summary = run_job(cmd, workdir)
+    files = {}
+    for folder, _, names in os.walk(workdir):
+        for name in names:
+            path = os.path.join(folder, name)
+            with open(path, "rb") as f:
+                files[os.path.relpath(path, workdir)] = f.read()
+    return rc, summary, files
+
+
+def finish(workdir, rc, summary):
+    if rc == 0 and summary is not None:
+        with open(os.path.join(workdir, "done.json"), "w") as f:
+            json.dump(summary, f)
+        return True
+    return False
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env-ids", nargs="+", default=["Hopper-v4"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
+    parser.add_argument("--variants", nargs="+", default=["erltd", "sac"],
+                        help=f"named variants ({', '.join(VARIANTS)}) or NAME='FLAGS' for a new one")
+    parser.add_argument("--total-timesteps", type=int, default=0, help="frames per job (0: the script's default)")
+    parser.add_argument("--extra", default="", help="flags added to every job, e.g. '--critic-hidden 256'")
+    parser.add_argument("--out", default=os.path.join(ROOT, "benchmark", "out", "grid"))
+    parser.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1) // 2), help="local pool size")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (and Ray CPUs) per job")
+    parser.add_argument("--gpus", type=float, default=0.0, help="GPUs per job (Ray only; the scripts pick CUDA)")
+    parser.add_argument("--ray", action="store_true", help="run the jobs as tasks of a local Ray")
+    parser.add_argument("--ray-address", help="address of a Ray cluster (implies --ray)")
+    parser.add_argument("--progress-every", type=float, default=30.0, help="seconds between progress lines")
+    args = parser.parse_args(argv)
+
+    variants = {}
+    for spec in args.variants:
+        name, _, flags = spec.partition("=")
+        if flags:
+            variants[name] = shlex.split(flags)
+        elif name in VARIANTS:
+            variants[name] = VARIANTS[name]
+        else:
+            parser.error(f"unknown variant {name!r}: use one of {', '.join(VARIANTS)} or define it as NAME='FLAGS'")
+    for env_id in args.env_ids:
+        if not os.path.isfile(os.path.join(ROOT, script_for(env_id))):
+            parser.error(f"--env-ids {env_id} needs {script_for(env_id)}, which this checkout does not have")
+    extra = shlex.split(args.extra)
+
+    jobs, skipped = [], 0
+    for env_id in args.env_ids:
+        for name, flags in variants.items():
+            for seed in args.seeds:
+                workdir = job_dir(args.out, env_id, name, seed)
+                if os.path.isfile(os.path.join(workdir, "done.json")):
+                    skipped += 1
+                    continue
+                jobs.append((workdir, job_command(env_id, name, seed, flags, args.total_timesteps, args.threads,
+                                                  extra)))
+    print(f"{len(jobs)} jobs to run, {skipped} already done (in {args.out})", flush=True)
+    start, done, failed = time.time(), 0, []
+
+    def progress(running):
+        elapsed = int(time.time() - start)
+        print(f"[{elapsed // 3600}h{elapsed % 3600 // 60:02d}m{elapsed % 60:02d}s] done {done}/{len(jobs)}, "
+              f"running {running}, failed {len(failed)}", flush=True)
+
+    def record(workdir, rc, summary):
+        nonlocal done
+        if finish(workdir, rc, summary):
+            done += 1
+        else:
+            failed.append(workdir)
+            print(f"FAILED (exit {rc}): {os.path.join(workdir, 'log.txt')}", flush=True)
+
+    if args.ray or args.ray_address:
+        import ray
+        from ray import cloudpickle
+
+        cloudpickle.register_pickle_by_value(sys.modules[run_job.__module__])  # workers need not import this file
+        ray.init(address=args.ray_address, runtime_env={
+            "working_dir": ROOT, "excludes": ["runs/", "videos/", "benchmark/out/", "benchmark/results/", ".venv/",
+                                              ".git/", "*.pt"]}, log_to_driver=False)
+        remote = ray.remote(num_cpus=args.threads, num_gpus=args.gpus)(run_job_on_ray_worker)
+        pending = {remote.remote(cmd, "."): workdir for workdir, cmd in jobs}
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=args.progress_every)
+            for ref in ready:
+                workdir = pending.pop(ref)
+                try:
+                    rc, summary, files = ray.get(ref)
+                except Exception as error:  # a worker lost or a task crashed: report it like a failed job
+                    rc, summary, files = -1, None, {"log.txt": str(error).encode()}
+                for rel, data in files.items():
+                    os.makedirs(os.path.dirname(os.path.join(workdir, rel)), exist_ok=True)
+                    with open(os.path.join(workdir, rel), "wb") as f:
+                        f.write(data)
+                record(workdir, rc, summary)
+            progress(len(pending))
+        ray.shutdown()
+    else:
+        with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
+            pending = {pool.submit(run_job, cmd, workdir): workdir for workdir, cmd in jobs}
+            while pending:
+                finished, _ = concurrent.futures.wait(pending, timeout=args.progress_every,
+                                                      return_when=concurrent.futures.FIRST_COMPLETED)
+                for future in finished:
+                    record(pending.pop(future), *future.result())
+                progress(min(len(pending), args.workers))
+    print(f"grid finished: {done} done, {len(failed)} failed, {skipped} skipped as already done", flush=True)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,122 @@
+"""benchmark/run.py (local pool, local Ray when installed) and benchmark/report.py on event files written here."""
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+
+sys.path.insert(0, os.path.join(ROOT, "benchmark"))
+import report  # noqa: E402
+import run  # noqa: E402
+
+TINY = ("--learning-starts 100 --critic-hidden 16 --critic-layers 1 --actor-hidden 16 --pop-size 2 --batch-size 16 "
+        "--eval-freq 100 --eval-episodes 1 --bias-eval-freq 0 --print-freq 0 --buffer-size 1000")
+
+
+def grid(out, *more):
+    return run.main(["--env-ids", "Hopper-v4", "--seeds", "1", "--variants", "erltd", "sac", "--total-timesteps",
+                     "300", "--extra", TINY, "--out", str(out), "--workers", "2", "--progress-every", "1", *more])
+
+
+def test_local_pool_runs_a_two_job_grid_and_resumes_without_rerunning(tmp_path, capsys):
+    assert grid(tmp_path) == 0
+    for variant in ("erltd", "sac"):
+        summary = json.load(open(tmp_path / "Hopper-v4" / variant / "seed1" / "done.json"))
+        assert summary["frames"] == 300
+    assert json.load(open(tmp_path / "Hopper-v4" / "sac" / "seed1" / "done.json"))["population_frames"] == 0
+    assert "done 2/2" in capsys.readouterr().out
+    assert grid(tmp_path) == 0  # the same command again: nothing to do
+    assert "0 jobs to run, 2 already done" in capsys.readouterr().out
+
+
+def test_a_failed_job_is_reported_with_its_log_and_the_others_finish(tmp_path, capsys):
+    rc = run.main(["--env-ids", "Hopper-v4", "--seeds", "1", "--variants", "erltd", "broken=--num-q 1",
+                   "--total-timesteps", "300", "--extra", TINY, "--out", str(tmp_path), "--workers", "2"])
+    out = capsys.readouterr().out
+    assert rc == 1
+    assert f"FAILED (exit 1): {tmp_path / 'Hopper-v4' / 'broken' / 'seed1' / 'log.txt'}" in out
+    assert "needs an ensemble" in open(tmp_path / "Hopper-v4" / "broken" / "seed1" / "log.txt").read()
+    assert (tmp_path / "Hopper-v4" / "erltd" / "seed1" / "done.json").is_file()
+    assert not (tmp_path / "Hopper-v4" / "broken" / "seed1" / "done.json").exists()
+
+
+def test_unknown_variant_is_a_clear_error(tmp_path):
+    with pytest.raises(SystemExit):
+        run.main(["--variants", "nope", "--out", str(tmp_path)])
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is optional (benchmark/requirements.txt)")
+def test_local_ray_runs_the_same_grid(tmp_path):
+    # in a subprocess with a time limit, so that a Ray that cannot start fails the test instead of hanging it
+    cmd = [sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--env-ids", "Hopper-v4", "--seeds", "1",
+           "--variants", "erltd", "sac", "--total-timesteps", "300", "--extra", TINY, "--out", str(tmp_path),
+           "--ray", "--progress-every", "5"]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=480)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "done 2/2" in result.stdout
+    for variant in ("erltd", "sac"):
+        seed_dir = tmp_path / "Hopper-v4" / variant / "seed1"
+        assert json.load(open(seed_dir / "done.json"))["frames"] == 300
+        assert any(name.startswith("events.out") for _, _, names in os.walk(seed_dir) for name in names)
+
+
+# ---------------------------------------------------------------- report.py
+def write_run(root, env, variant, seed, points, sps=100.0):
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(os.path.join(root, f"{env}__{variant}__{seed}__123"))
+    for step, value in points:
+        writer.add_scalar("eval/return", value, step)
+    writer.add_scalar("charts/SPS", sps, points[-1][0] if points else 0)
+    writer.close()
+
+
+def test_report_tables_curves_and_skips(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    # variant A: return = frames / 100 + seed; variant B: constant 7 and 9; B's seed 3 stops early
+    for seed in (1, 2):
+        write_run(runs, "Hopper-v4", "A", seed, [(s, s / 100 + seed) for s in (0, 1000, 2000, 3000)], sps=50 * seed)
+        write_run(runs, "Hopper-v4", "B", seed, [(s, 5.0 + 2 * seed) for s in (0, 1000, 2000, 3000)])
+    write_run(runs, "Hopper-v4", "B", 3, [(0, 0.0), (1000, 0.0)])
+    write_run(runs, "Walker2d-v4", "A", 1, [(0, 1.0), (1500, 3.0), (3000, 5.0)])
+    write_run(runs, "Walker2d-v4", "A", 2, [(0, 1.0)])  # one point only
+    os.makedirs(runs / "not_a_run")
+    os.makedirs(runs / "Hopper-v4__D__1__5")  # a run that died before writing events
+    os.makedirs(runs / "job"), open(runs / "job" / "log.txt", "w").close()
+    from torch.utils.tensorboard import SummaryWriter
+    w = SummaryWriter(str(runs / "Hopper-v4__C__1__9"))  # events, but no eval/return
+    w.add_scalar("charts/SPS", 1.0, 0)
+    w.close()
+
+    assert report.main([str(runs), "--frames", "1000", "2500", "--out", str(tmp_path / "out")]) == 0
+    table = open(tmp_path / "out" / "table.md").read()
+    # A at 1000 frames: seeds give 11 and 12 -> 11.5 ± 0.5; at 2500 (interpolated): 26 and 27 -> 26.5 ± 0.5
+    assert "| Hopper-v4 | A | 2 | 11.5 ± 0.5 (n=2) | 26.5 ± 0.5 (n=2) |" in table
+    # B at 1000: 7, 9 and 0 -> mean 5.333, std 3.859; at 2500 only the two long seeds: 8.0 ± 1.0
+    assert "| Hopper-v4 | B | 3 | 5.3 ± 3.9 (n=3) | 8.0 ± 1.0 (n=2) |" in table
+    assert "| Walker2d-v4 | A | 1 | 2.3 ± 0.0 (n=1) | 4.3 ± 0.0 (n=1) |" in table
+    assert "| Hopper-v4 | A | 75.0 ± 25.0 |" in table  # frames/s: 50 and 100
+    out = capsys.readouterr().out
+    assert "Hopper-v4__B__3__123: too short for 2500 frames (last eval/return at 1000)" in out
+    assert "Walker2d-v4__A__2__123: too short: 1 eval/return point(s)" in out
+    assert "Hopper-v4__C__1__9: no eval/return scalars" in out
+    assert "Hopper-v4__D__1__5: no event file" in out and "job: no event file (see its log.txt)" in out
+    assert "not_a_run" not in out
+    png = open(tmp_path / "out" / "curves.png", "rb").read()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_report_without_runs_fails_clearly(tmp_path, capsys):
+    assert report.main([str(tmp_path)]) == 1
+    assert "no usable runs" in capsys.readouterr().err
+
+
+def test_interpolation_matches_numpy():
+    run_ = {"steps": np.array([0.0, 10.0, 20.0]), "values": np.array([0.0, 5.0, 30.0])}
+    assert report.value_at(run_, 15) == pytest.approx(17.5)
+    assert report.value_at(run_, 25) is None
