@@ -56,7 +56,7 @@ def job_command(env_id, variant, seed, flags, total_timesteps, threads, extra):
            "--log-dir", "runs", "--threads", str(threads)]
     if total_timesteps:
         cmd += ["--total-timesteps", str(total_timesteps)]
-    return cmd + flags + extra
+    return cmd + extra + flags  # the variant's own flags come last and win over --extra
 
 
 def run_job(cmd, workdir):
