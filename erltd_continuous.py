@@ -139,8 +139,8 @@ def validate_args(args: Args) -> None:
     """Impossible settings end the run with one line that says what to do."""
     sizes = dict(total_timesteps=1, buffer_size=1, batch_size=1, num_q=1, critic_hidden=1, critic_layers=1,
                  actor_hidden=1, var_history=2, episodes_per_member=1, distill_batch_size=1, eval_episodes=1,
-                 policy_frequency=1, tournament_size=1, redq_subset=1, num_elites=1)
-    sizes.update(learning_starts=0, pop_size=0, distill_steps=0, eval_freq=0, bias_eval_freq=0, threads=0, print_freq=0)
+                 policy_frequency=1, tournament_size=1, redq_subset=1, num_elites=1, learning_starts=0, pop_size=0,
+                 distill_steps=0, eval_freq=0, bias_eval_freq=0, threads=0, print_freq=0)
     for name, least in sizes.items():
         if getattr(args, name) < least:
             fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; it must be at least {least}")
@@ -653,7 +653,8 @@ def save_checkpoint(path, sac: EnsembleSAC, population: Optional[Actor], elite, 
 
 
 def load_checkpoint(path, device="cpu"):
-    """Load a --save-model checkpoint safely (weights_only=True); returns (rl_actor, elite_actor or None, critic)."""
+    """Load a --save-model checkpoint safely (weights_only=True); returns (rl_actor, elite_actor or None, critic,
+    the run's arguments as a dict)."""
     ckpt = torch.load(path, map_location=device, weights_only=True)
     args = ckpt["args"]
     new_actor = lambda n: Actor(n, ckpt["obs_dim"], ckpt["act_dim"], args["actor_hidden"], ckpt["action_low"],
@@ -669,14 +670,14 @@ def load_checkpoint(path, device="cpu"):
     critic = EnsembleCritic(args["num_q"], ckpt["obs_dim"], ckpt["act_dim"], args["critic_hidden"],
                             args["critic_layers"]).to(device)
     critic.load_state_dict(ckpt["critic"])
-    return rl_actor, elite, critic
+    return rl_actor, elite, critic, args
 
 
 def evaluate_checkpoint(args: Args) -> dict:
     if not os.path.isfile(args.evaluate_checkpoint):
         fail(f"--evaluate-checkpoint {args.evaluate_checkpoint}: no such file (it is written by --save-model)")
-    rl_actor, elite, _ = load_checkpoint(args.evaluate_checkpoint)
-    envs = [make_env(args.env_id, args.seed + 10_000 + j) for j in range(args.eval_episodes)]
+    rl_actor, elite, _, saved = load_checkpoint(args.evaluate_checkpoint)
+    envs = [make_env(saved["env_id"], args.seed + 10_000 + j) for j in range(args.eval_episodes)]  # its own env
     result = {"rl_return": evaluate(rl_actor, envs, "cpu")}
     if elite is not None:
         result["elite_return"] = evaluate(elite, envs, "cpu")

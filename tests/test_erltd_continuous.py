@@ -368,8 +368,13 @@ def test_tensorboard_has_every_required_scalar(erltd_run):
 
 def test_saved_model_loads_with_weights_only_and_evaluates(erltd_run):
     path = erltd_run["model_path"]
-    rl_actor, elite, critic = erl.load_checkpoint(path)  # torch.load(..., weights_only=True) inside
-    assert elite is not None and critic.num_q == 3
+    rl_actor, elite, critic, saved = erl.load_checkpoint(path)  # torch.load(..., weights_only=True) inside
+    assert elite is not None and critic.num_q == 3 and saved["env_id"] == "Hopper-v4"
+    obs = torch.randn(1, 4, 11)
+    ckpt = torch.load(path, weights_only=True)
+    population = erl.Actor(3, 11, 3, 32, [-1] * 3, [1] * 3)
+    population.load_state_dict(ckpt["population"])
+    assert torch.allclose(elite.sample(obs)[2], population.sample(obs, members=[ckpt["elite_index"]])[2])
     result = erl.main(tiny_args(evaluate_checkpoint=path))
     assert set(result) == {"rl_return", "elite_return"} and all(np.isfinite(list(result.values())))
 
