@@ -392,41 +392,53 @@ class EnsembleSAC:
         self.num_updates = 0
         self.stat_sums: dict = {}
 
+    def target_values(self, next_obs):
+        """Q_k(s', a') of the target critics [K, batch] for a' ~ pi_target(s'), and log pi_target(a'|s')."""
+        next_actions, next_log_prob, _ = self.actor_target.sample(next_obs[None])
+        return self.critic_target(next_obs, next_actions[0]), next_log_prob[0]
+
+    def critic_loss(self, obs, actions, target):
+        """Alg. 1 l.17-19: every head regresses on the same target."""
+        q = self.critic(obs, actions)
+        return F.mse_loss(q, target.expand_as(q)), q.detach().mean()
+
+    def actor_loss(self, obs, alpha):
+        """Alg. 1 l.21: alpha log pi(a|s) - mean_k Q_k(s, a), a ~ pi(s) reparameterised; critic weights detached."""
+        new_actions, log_prob, _ = self.actor.sample(obs[None])
+        q_pi = self.critic(obs, new_actions[0], detach=True).mean(0)
+        return (alpha * log_prob[0] - q_pi).mean(), log_prob.detach()
+
     def update(self, batch_size: int) -> None:
         args = self.args
         obs, actions, rewards, next_obs, terminated, idx = self.buffer.sample(batch_size)  # Alg. 1 l.13
         alpha = self.log_alpha.detach().exp()
         with torch.no_grad():  # Alg. 1 l.14-16
-            next_actions, next_log_prob, _ = self.actor_target.sample(next_obs[None])
-            q_next = self.critic_target(next_obs, next_actions[0])
+            q_next, next_log_prob = self.target_values(next_obs)
             sigma = ensemble_spread(q_next, args.spread)
             history_std = self.buffer.push_sigma(idx, sigma)
             redq = torch.randperm(args.num_q, device=q_next.device)[: args.redq_subset] if args.backup == "redq" else None
             value_next, penalty = next_state_value(q_next, sigma, history_std, args.backup, args.var_threshold,
                                                    args.alpha_hi, args.alpha_lo, redq)
-            target = bellman_target(rewards, terminated, args.gamma, value_next, next_log_prob[0], alpha)
-        q = self.critic(obs, actions)  # Alg. 1 l.17-19: every head regresses on the same target
-        critic_loss = F.mse_loss(q, target.expand_as(q))
+            target = bellman_target(rewards, terminated, args.gamma, value_next, next_log_prob, alpha)
+        critic_loss, q_mean = self.critic_loss(obs, actions, target)
         self.critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
         nn.utils.clip_grad_norm_(self.critic.parameters(), args.max_grad_norm, foreach=True)
         self.critic_optimizer.step()
-        stats = {"losses/qf_loss": critic_loss.detach(), "losses/qf_values": q.detach().mean(),
+        stats = {"losses/qf_loss": critic_loss.detach(), "losses/qf_values": q_mean,
                  "q/sigma_mean": sigma.mean(), "q/penalty_mean": penalty.mean(),
                  "q/truncation_fraction": (history_std > args.var_threshold).float().mean(),
                  "q/sigma_history_std": history_std.mean()}
 
         if self.num_updates % args.policy_frequency == 0:  # Alg. 1 l.20-21, delayed as in the authors' code
-            new_actions, log_prob, _ = self.actor.sample(obs[None])
-            q_pi = self.critic(obs, new_actions[0], detach=True).mean(0)
-            actor_loss = (alpha * log_prob[0] - q_pi).mean()
+            actor_loss, log_prob = self.actor_loss(obs, alpha)
             self.actor_optimizer.zero_grad(set_to_none=True)
             actor_loss.backward()
             nn.utils.clip_grad_norm_(self.actor.parameters(), args.max_grad_norm, foreach=True)
             self.actor_optimizer.step()
             stats["losses/actor_loss"] = actor_loss.detach()
             if args.autotune:
-                alpha_loss = (self.log_alpha.exp() * (-log_prob.detach() - self.target_entropy)).mean()
+                alpha_loss = (self.log_alpha.exp() * (-log_prob - self.target_entropy)).mean()
                 self.alpha_optimizer.zero_grad(set_to_none=True)
                 alpha_loss.backward()
                 self.alpha_optimizer.step()
