@@ -634,7 +634,7 @@ def evaluate(actor: Actor, envs, device, members=None) -> float:
 
 @torch.no_grad()
 def q_bias(actor: Actor, critic: EnsembleCritic, env, gamma: float, device):
-    """Paper Fig. 2 / SPEC §4: mean_k Q_k(s, a) minus the discounted Monte-Carlo return of the current (stochastic)
+    """Paper Fig. 2 and 4: mean_k Q_k(s, a) minus the discounted Monte-Carlo return of the current (stochastic)
     policy from each visited (s, a) of one episode. States closer to a time-limit cut than the horizon where
     gamma^h < 0.01 are left out, since their return is truncated. Returns (bias, bias / |mean return|) or None."""
     visited = []

@@ -7,7 +7,8 @@ on the same machine, optionally beside CleanRL's sac_continuous_action.py as the
 
 Each run plays --learning-starts random frames, then a window of --window frames of learning; frames/s is measured
 over that window only (evaluation is off). Rounds are interleaved (a, b, c, CleanRL, a, b, c, ...) so that machine
-noise hits every configuration alike; the table reports the median over rounds and ratios of medians.
+noise hits every configuration alike; the table reports the median over rounds, and each ratio per round and
+its median over rounds.
 
     python benchmark/speed.py --rounds 2
     python benchmark/speed.py --cleanrl-python /path/venv/bin/python --cleanrl-script /path/cleanrl/sac_continuous_action.py
@@ -90,12 +91,16 @@ def main():
              "| configuration | frames/s | per round |", "|-|-|-|"]
     for name, value in median.items():
         lines.append(f"| {name} | {value:.1f} | {', '.join(f'{v:.1f}' for v in results[name])} |")
-    lines += ["", "| ratio | value |", "|-|-|"]
+    def ratio(top, bottom):  # per round, since the runs of one round share the machine's mood
+        per_round = [t / b for t, b in zip(results[top], results[bottom])]
+        return f"| {statistics.median(per_round):.2f} | {', '.join(f'{r:.2f}' for r in per_round)} |"
+
+    lines += ["", "| ratio | median over rounds | per round |", "|-|-|-|"]
     if "CleanRL SAC" in median:
-        lines.append(f"| (a) / CleanRL SAC | {median['(a) ERL-TD'] / median['CleanRL SAC']:.2f} |")
-        lines.append(f"| (b) / CleanRL SAC | {median['(b) SAC mode'] / median['CleanRL SAC']:.2f} |")
-    lines.append(f"| (a) / (c): how much slower REDQ mode is | {median['(a) ERL-TD'] / median['(c) REDQ mode']:.2f} |")
-    lines.append(f"| (a) / (b): ERL-TD against its SAC mode | {median['(a) ERL-TD'] / median['(b) SAC mode']:.2f} |")
+        lines.append("| (a) / CleanRL SAC " + ratio("(a) ERL-TD", "CleanRL SAC"))
+        lines.append("| (b) / CleanRL SAC " + ratio("(b) SAC mode", "CleanRL SAC"))
+    lines.append("| (a) / (c): how much slower REDQ mode is " + ratio("(a) ERL-TD", "(c) REDQ mode"))
+    lines.append("| (a) / (b): ERL-TD against its SAC mode " + ratio("(a) ERL-TD", "(b) SAC mode"))
     text = "\n".join(lines)
     print(text)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
