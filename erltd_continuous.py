@@ -579,7 +579,8 @@ def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, on_step=N
     """Step all `envs` side by side until each has finished `episodes_per_env` episodes or `frame_budget` frames are
     spent, so that one batched forward picks every env's action: `policy(obs [n_envs, obs_dim]) -> actions`.
     `on_step(env_ids, obs, next_obs, actions, rewards, terminated)` sees every joint step of the active envs.
-    Returns each env's episode returns (an episode cut by the budget counts with its partial return) and frames."""
+    Returns each env's finished episodes' returns (an env that the budget stopped before it finished any episode
+    gets its partial return) and the frames played."""
     n = len(envs)
     obs = np.stack([env.reset()[0] for env in envs]).astype(np.float32)
     todo = np.full(n, episodes_per_env)

@@ -320,6 +320,57 @@ def test_the_elite_survives_a_generation_unchanged():
     assert not all(torch.equal(a, b) for a, b in zip(member_params(population, students[0]), elite_before))
 
 
+class ConstantRewardEnv:
+    """Reward 1 every step; terminates after `terminate_at` steps, or is truncated after `truncate_at`."""
+
+    def __init__(self, terminate_at=None, truncate_at=None):
+        self.terminate_at, self.truncate_at, self.t = terminate_at, truncate_at, 0
+
+    def reset(self):
+        self.t = 0
+        return np.zeros(3, dtype=np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return (np.full(3, self.t, dtype=np.float32), 1.0, self.t == self.terminate_at, self.t == self.truncate_at, {})
+
+
+def test_play_episodes_steps_envs_side_by_side_and_respects_the_budget():
+    envs = [ConstantRewardEnv(terminate_at=3), ConstantRewardEnv(terminate_at=5)]
+    seen = []
+    policy = lambda obs: np.zeros((len(obs), 2))
+    returns, frames = erl.play_episodes(envs, policy, episodes_per_env=2,
+                                        on_step=lambda ids, *rest: seen.append(list(ids)))
+    assert returns == [[3.0, 3.0], [5.0, 5.0]] and frames == 16
+    assert seen[:3] == [[0, 1]] * 3 and seen[-1] == [1]  # env 0 finishes its two episodes first
+    returns, frames = erl.play_episodes(envs, policy, episodes_per_env=2, frame_budget=7)
+    # 3 joint steps, then 1 frame left for env 0; env 1 finished nothing and counts with its partial return
+    assert frames == 7 and returns == [[3.0], [3.0]]
+
+
+def constant_critic(value):
+    critic = erl.EnsembleCritic(2, 3, 2, 8, layers=1)
+    with torch.no_grad():
+        critic.out.weight.zero_()
+        critic.out.bias.fill_(value)
+    return critic
+
+
+def test_q_bias_against_hand_computed_monte_carlo_returns():
+    actor = erl.Actor(1, 3, 2, 8, [-1, -1], [1, 1])
+    gamma = 0.5
+    # terminated after 3 steps: every state counts; returns 1.75, 1.5, 1
+    bias, normalized = erl.q_bias(actor, constant_critic(5.0), ConstantRewardEnv(terminate_at=3), gamma, "cpu")
+    assert bias == pytest.approx(5.0 - np.mean([1.75, 1.5, 1.0]))
+    assert normalized == pytest.approx(bias / np.mean([1.75, 1.5, 1.0]))
+    # truncated after 10 steps: the last ceil(log 0.01 / log 0.5) = 7 states have cut returns and are left out
+    bias, _ = erl.q_bias(actor, constant_critic(0.0), ConstantRewardEnv(truncate_at=10), gamma, "cpu")
+    kept = [sum(gamma ** k for k in range(10 - t)) for t in range(3)]
+    assert bias == pytest.approx(-np.mean(kept))
+    # too short to keep any state
+    assert erl.q_bias(actor, constant_critic(0.0), ConstantRewardEnv(truncate_at=5), gamma, "cpu") is None
+
+
 # ---------------------------------------------------------------- the script end to end (tiny budgets)
 def tiny_args(**overrides):
     base = dict(total_timesteps=1200, learning_starts=400, buffer_size=5000, batch_size=32, num_q=3,
