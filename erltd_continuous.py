@@ -738,6 +738,7 @@ def main(args: Args) -> dict:
     next_bias = args.bias_eval_freq or math.inf
     next_print = args.print_freq or math.inf
     start_time, learning_start_time, learning_start_step = time.time(), None, None
+    last_print = [0, start_time]  # frame and time of the last progress line
     eval_history, last_eval = [], float("nan")
     episode_return, episode_length = 0.0, 0
 
@@ -772,13 +773,14 @@ def main(args: Args) -> dict:
                 writer.add_scalar("q/bias", bias[0], global_step)
                 writer.add_scalar("q/normalized_bias", bias[1], global_step)
             next_bias += args.bias_eval_freq
-        if global_step >= next_print:
-            elapsed = time.time() - start_time
-            fps = global_step / elapsed
+        if global_step >= next_print:  # frames/s and ETA from the last print on: the random phase is much faster
+            now = time.time()
+            fps = (global_step - last_print[0]) / max(now - last_print[1], 1e-9)
             eta = (args.total_timesteps - global_step) / max(fps, 1e-9)
             print(f"frames {global_step}/{args.total_timesteps} | {fps:.0f} frames/s | last eval {last_eval:.1f} | "
                   f"ETA {int(eta // 3600)}h{int(eta % 3600 // 60):02d}m{int(eta % 60):02d}s", flush=True)
             next_print += args.print_freq
+            last_print[:] = [global_step, now]
 
     def store_rl_step(ids, obs, next_obs, actions, rewards, terminated):
         """Alg. 1 l.7-11 for the RL actor, then one SAC update per frame once learning has started."""
