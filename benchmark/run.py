@@ -73,20 +73,25 @@ def run_job(cmd, workdir):
     return rc, summary
 
 
-def run_job_on_ray_worker(cmd, relative_cmd_root):
-    """Ray task body: run the job in a scratch folder on the worker; return its exit code, summary and files."""
+def run_job_on_ray_worker(cmd):
+    """Ray task body: run the job in a scratch folder on the worker, with the script from the copy of the repository
+    that Ray unpacked as the task's working directory; return its exit code, summary and files."""
+    import shutil
     import tempfile
 
     workdir = tempfile.mkdtemp(prefix="erltd-job-")
-    cmd = [os.path.join(os.getcwd(), relative_cmd_root, os.path.basename(cmd[0]))] + cmd[1:]
-    rc, summary = run_job(cmd, workdir)
-    files = {}
-    for folder, _, names in os.walk(workdir):
-        for name in names:
-            path = os.path.join(folder, name)
-            with open(path, "rb") as f:
-                files[os.path.relpath(path, workdir)] = f.read()
-    return rc, summary, files
+    cmd = [os.path.join(os.getcwd(), os.path.basename(cmd[0]))] + cmd[1:]
+    try:
+        rc, summary = run_job(cmd, workdir)
+        files = {}
+        for folder, _, names in os.walk(workdir):
+            for name in names:
+                path = os.path.join(folder, name)
+                with open(path, "rb") as f:
+                    files[os.path.relpath(path, workdir)] = f.read()
+        return rc, summary, files
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
 
 
 def finish(workdir, rc, summary):
@@ -163,7 +168,7 @@ def main(argv=None):
             "working_dir": ROOT, "excludes": ["runs/", "videos/", "benchmark/out/", "benchmark/results/", ".venv/",
                                               ".git/", "*.pt"]}, log_to_driver=False)
         remote = ray.remote(num_cpus=args.threads, num_gpus=args.gpus)(run_job_on_ray_worker)
-        pending = {remote.remote(cmd, "."): workdir for workdir, cmd in jobs}
+        pending = {remote.remote(cmd): workdir for workdir, cmd in jobs}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=args.progress_every)
             for ref in ready:
@@ -186,7 +191,12 @@ def main(argv=None):
                 finished, _ = concurrent.futures.wait(pending, timeout=args.progress_every,
                                                       return_when=concurrent.futures.FIRST_COMPLETED)
                 for future in finished:
-                    record(pending.pop(future), *future.result())
+                    workdir = pending.pop(future)
+                    try:
+                        record(workdir, *future.result())
+                    except OSError as error:  # the job could not even start: report it like a failed job
+                        print(f"could not run the job in {workdir}: {error}", flush=True)
+                        record(workdir, -1, None)
                 progress(min(len(pending), args.workers))
     print(f"grid finished: {done} done, {len(failed)} failed, {skipped} skipped as already done", flush=True)
     return 1 if failed else 0
