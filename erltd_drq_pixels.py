@@ -1,0 +1,1047 @@
+# ERL-TD on DrQ for the DeepMind Control Suite from 84x84 pixels (Chen et al., "ERL-TD: Evolutionary Reinforcement
+# Learning Enhanced with Truncated Variance and Distillation Mutation", AAAI 2024, Table 1). The twin of
+# erltd_continuous.py: the ensemble, truncated-variance backup, population, fitness and distillation mutation keep
+# its names and lines; what differs is what pixels change (DMC env and rendering, conv encoder, random-shift
+# augmentation, frame-stack replay buffer, DrQ's target and critic averaging). "Alg. 1 l.N" points at the paper's
+# Algorithm 1, "eq. (N)" at its equations; README.md lists where we deviate.
+import collections
+import ctypes
+import json
+import math
+import os
+import random
+import sys
+import time
+from dataclasses import asdict, dataclass
+from typing import Literal, Optional
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # software rendering on machines without a display (set before mujoco)
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import tyro
+from torch.utils.tensorboard import SummaryWriter
+
+# PlaNet's action repeat per domain (the protocol of the paper's Table 1), and DMC's camera per domain
+ACTION_REPEAT = {"cartpole": 8, "reacher": 4, "cheetah": 4, "ball_in_cup": 4, "finger": 2, "walker": 2}
+CAMERA_ID = {"quadruped": 2}
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment (part of the run name under `runs/`)"""
+    seed: int = 1
+    """seed of the experiment (environments, torch, numpy, python)"""
+    torch_deterministic: bool = True
+    """if toggled, torch uses deterministic algorithms (same seed, same machine: same learning curve)"""
+    cuda: bool = True
+    """if toggled, cuda is used when available"""
+    threads: int = 0
+    """torch CPU threads (0: torch's default)"""
+    capture_video: bool = False
+    """record videos of the evaluation episodes of the first evaluation env (under `videos/`, 84x84 frames)"""
+    save_model: bool = False
+    """save the RL actor, the population (with the elite's index) and the critics to `runs/<run>/erltd.pt` at the end"""
+    log_dir: str = "runs"
+    """folder of the TensorBoard runs"""
+    print_freq: int = 10_000
+    """print a progress line every this many frames"""
+
+    # Environment and DrQ
+    env_id: str = "cartpole-swingup"
+    """the DeepMind Control task as domain-task (cartpole-swingup, walker-walk, ball_in_cup-catch, ...)"""
+    action_repeat: int = 0
+    """environment frames per agent step (0: PlaNet's value for the domain)"""
+    frame_stack: int = 3
+    """rendered frames stacked into one observation"""
+    image_size: int = 84
+    """height and width of the rendered frames"""
+    fast_render: bool = False
+    """shadows, reflections and MSAA off and one reused camera (much faster on CPU; pixels differ slightly)"""
+    total_timesteps: int = 500_000
+    """total environment frames (action repeats included), those of the RL actor and of every population member"""
+    learning_starts: int = -1
+    """random frames of the RL actor before any update and before the population plays (-1: 1000 agent steps)"""
+    buffer_size: int = 100_000
+    """the replay buffer's capacity in transitions (every frame is stored once)"""
+    gamma: float = 0.99
+    """the discount factor"""
+    tau: float = 0.01
+    """soft-update rate of the target critic, its encoder included"""
+    batch_size: int = 512
+    """batch of the updates made during the RL actor's episode (512 in the paper, 128 in DrQ's config)"""
+    dynamic_batch: bool = True
+    """updates that pay for the population's frames use B = int(batch_size*|D|/capacity) + 32 (primacy-bias remedy)"""
+    policy_lr: float = 1e-3
+    """learning rate of the actor"""
+    q_lr: float = 1e-3
+    """learning rate of the critics and the encoder"""
+    alpha_lr: float = 1e-3
+    """learning rate of the entropy temperature"""
+    alpha_init: float = 0.1
+    """initial entropy temperature"""
+    autotune: bool = True
+    """tune the entropy temperature towards the target entropy -|A|"""
+    policy_frequency: int = 2
+    """update the actor, the temperature and the target critic every this many critic updates"""
+    max_grad_norm: float = 0.0
+    """gradient-norm clip of actor and critic (0: none, as DrQ)"""
+    actor_hidden: int = 1024
+    """width of the two hidden layers of every actor head (RL and population)"""
+    feature_dim: int = 50
+    """size of the Linear-LayerNorm-tanh embedding of the conv features (the critic's and every actor's own)"""
+    num_augmentations: int = 2
+    """DrQ's K = M: random shifts of s' averaged in the target, and of s averaged in the critic loss"""
+
+    # Critic ensemble and truncated-variance backup
+    num_q: int = 4
+    """K, the number of critic heads on the shared encoder"""
+    critic_hidden: int = 1024
+    """width of the critic heads' hidden layers"""
+    critic_layers: int = 2
+    """number of hidden layers of every critic head"""
+    backup: Literal["tv", "mean", "var", "min", "redq"] = "tv"
+    """Bellman target: tv (truncated variance), mean (NV), var (NT, penalty always on), min (clipped double-Q), redq"""
+    spread: Literal["std", "var"] = "std"
+    """the ensemble spread sigma used in the penalty: std (authors' code) or variance (the paper's text)"""
+    alpha_hi: float = 0.9
+    """penalty exponent where sigma > 1 (the x of the paper's alpha-x-y)"""
+    alpha_lo: float = 1.0
+    """penalty exponent where sigma <= 1 (the y of the paper's alpha-x-y)"""
+    var_threshold: float = 0.28
+    """theta: the penalty is on while the std of a transition's sigma history exceeds it"""
+    var_history: int = 15
+    """L: length of every transition's sigma history"""
+    redq_subset: int = 2
+    """critics drawn at random for the min of `--backup redq`"""
+
+    # Population (EA side)
+    pop_size: int = 5
+    """M, the number of population actor heads (0: no EA, plain DrQ with the critic ensemble)"""
+    num_elites: int = 1
+    """elites kept unchanged every generation"""
+    tournament_size: int = 3
+    """size of the selection tournaments"""
+    episodes_per_member: int = 1
+    """episodes every member plays per generation"""
+    q_fitness_prob: float = 0.8
+    """probability that a generation's fitness adds the mean ensemble Q of the members' (s, a) to their returns"""
+    teacher_elite_prob: float = 0.2
+    """probability that a student's teacher is the elite instead of the RL actor"""
+    distill_steps: int = 10
+    """Adam steps of distillation per student and generation"""
+    distill_batch_size: int = 64
+    """states per distillation step"""
+    distill_lr: float = 1e-4
+    """learning rate of the students' own distillation optimisers"""
+    mutation: Literal["distill", "distill-authors", "gaussian", "none"] = "distill"
+    """distill (paper), distill-authors (authors' code), gaussian (Fig. 7(a) baseline), none (distillation only)"""
+    mutation_scale: float = 0.1
+    """mutation noise relative to |gradient| (distill*) or to |weight| (gaussian)"""
+
+    # Evaluation
+    eval_freq: int = 10_000
+    """evaluate the RL actor and the elite every this many frames (0: only at the end)"""
+    eval_episodes: int = 10
+    """deterministic episodes per evaluation, played side by side"""
+
+
+def validate_args(args: Args) -> None:
+    """Impossible settings end the run with one line that says what to do."""
+    sizes = dict(total_timesteps=1, buffer_size=1, batch_size=1, num_q=1, critic_hidden=1, critic_layers=1,
+                 actor_hidden=1, var_history=2, episodes_per_member=1, distill_batch_size=1, eval_episodes=1,
+                 policy_frequency=1, tournament_size=1, redq_subset=1, num_elites=1, learning_starts=-1, pop_size=0,
+                 distill_steps=0, eval_freq=0, threads=0, print_freq=0, action_repeat=0, frame_stack=1,
+                 image_size=16, feature_dim=1, num_augmentations=1)
+    for name, least in sizes.items():
+        if getattr(args, name) < least:
+            fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; it must be at least {least}")
+    for name in ("q_fitness_prob", "teacher_elite_prob"):
+        if not 0.0 <= getattr(args, name) <= 1.0:
+            fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; a probability lies in [0, 1]")
+    if not (0.0 < args.tau <= 1.0 and 0.0 <= args.gamma <= 1.0):
+        fail(f"--tau {args.tau} must lie in (0, 1] and --gamma {args.gamma} in [0, 1]")
+    if args.num_q < 2 and args.backup != "mean":
+        fail(f"--backup {args.backup} needs an ensemble: use --num-q 2 or more (or --backup mean with one critic)")
+    if args.backup == "redq" and args.redq_subset > args.num_q:
+        fail(f"--backup redq draws --redq-subset {args.redq_subset} of --num-q {args.num_q} critics: raise --num-q")
+    if 0 < args.pop_size <= args.num_elites:
+        fail(f"--pop-size {args.pop_size} with --num-elites {args.num_elites} leaves no student for --mutation "
+             f"{args.mutation}: use --pop-size {args.num_elites + 1} or more, or --pop-size 0 for plain DrQ")
+
+
+def fail(message: str) -> None:
+    sys.exit(f"{os.path.basename(sys.argv[0]) or 'erltd'}: error: {message}")
+
+
+def keep_freed_memory_in_the_heap() -> None:
+    """glibc hands freed blocks over 128 KB back to the OS and page-faults them in again at the next allocation; the
+    critics' [K, batch, hidden] activations pay that on every update. Raising the thresholds took a K = 4,
+    batch-256 CPU update from 12.3 to 8.9 ms here (README, Speed). No-op where the C library is not glibc."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-3, 256 << 20)  # M_MMAP_THRESHOLD
+        libc.mallopt(-1, 512 << 20)  # M_TRIM_THRESHOLD
+    except (OSError, AttributeError):
+        pass
+
+
+class DMCPixels:
+    """A DeepMind Control task seen through its camera: `frame_stack` rendered RGB frames stacked on the channel
+    axis (uint8 [3*stack, size, size]), `action_repeat` physics steps per agent step with their rewards summed, and
+    one render per agent step, after the repeat. The gymnasium-style step returns (obs, reward, terminated=False,
+    truncated=last, info): DMC episodes only time out, so every target bootstraps."""
+
+    def __init__(self, env_id: str, seed: int, action_repeat: int = 0, frame_stack: int = 3, size: int = 84,
+                 fast_render: bool = False):
+        domain, task = parse_env_id(env_id)
+        from dm_control import suite
+
+        self.env = suite.load(domain, task, task_kwargs={"random": seed})
+        self.action_repeat = action_repeat or ACTION_REPEAT.get(domain, 1)
+        self.size, self.camera_id = size, CAMERA_ID.get(domain, 0)
+        spec = self.env.action_spec()
+        self.action_low, self.action_high = spec.minimum.astype(np.float32), spec.maximum.astype(np.float32)
+        self.frames = collections.deque(maxlen=frame_stack)
+        self.camera = None
+        if fast_render:  # MSAA off must come before the first render; one camera (and scene) for every frame
+            import mujoco
+            from dm_control.mujoco.engine import Camera
+
+            self.env.physics.model.vis.quality.offsamples = 0
+            self.camera = Camera(self.env.physics, size, size, self.camera_id)
+            self.camera._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+            self.camera._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        self.episode_frames = int(round(self.env._step_limit)) // self.action_repeat  # agent steps per episode
+
+    def render(self) -> np.ndarray:
+        if self.camera is not None:
+            return self.camera.render().transpose(2, 0, 1).copy()
+        return self.env.physics.render(self.size, self.size, camera_id=self.camera_id).transpose(2, 0, 1).copy()
+
+    def reset(self):
+        self.env.reset()
+        frame = self.render()
+        for _ in range(self.frames.maxlen):
+            self.frames.append(frame)
+        return np.concatenate(self.frames), {}
+
+    def step(self, action):
+        reward = 0.0
+        for _ in range(self.action_repeat):
+            time_step = self.env.step(action)
+            reward += time_step.reward or 0.0
+            if time_step.last():
+                break
+        self.frames.append(self.render())
+        return np.concatenate(self.frames), reward, False, time_step.last(), {}
+
+    def close(self):
+        if self.camera is not None:
+            self.camera._render_context = None
+        self.env.close()
+
+
+def parse_env_id(env_id: str):
+    """`domain-task` -> (domain, task), with a one-line error that lists the valid ones."""
+    from dm_control import suite
+
+    domain, _, task = env_id.partition("-")
+    domains = sorted({d for d, _ in suite.ALL_TASKS})
+    if domain not in domains:
+        fail(f"unknown DMC domain {domain!r} in --env-id {env_id}; domains: {', '.join(domains)}")
+    tasks = sorted(t for d, t in suite.ALL_TASKS if d == domain)
+    if task not in tasks:
+        fail(f"unknown task {task!r} for domain {domain} in --env-id {env_id}; tasks: {', '.join(tasks)}")
+    return domain, task
+
+
+def make_env(args: Args, seed: int, video_dir: Optional[str] = None) -> DMCPixels:
+    try:
+        env = DMCPixels(args.env_id, seed, args.action_repeat, args.frame_stack, args.image_size, args.fast_render)
+        env.reset()
+    except ImportError as error:
+        fail(f"--env-id {args.env_id} needs dm_control ({error}); pip install -r requirements.txt")
+    except Exception as error:  # no usable OpenGL: say what to set or install, not a trace from inside mujoco
+        if "gl" in type(error).__name__.lower() or "gl" in str(error).lower() or "egl" in str(error).lower():
+            fail(f"cannot render with MUJOCO_GL={os.environ.get('MUJOCO_GL')} ({error}); install Mesa "
+                 f"(apt-get install libegl1 libgl1 or libosmesa6) and set MUJOCO_GL=egl or MUJOCO_GL=osmesa")
+        raise
+    if video_dir:
+        env = VideoRecorder(env, video_dir)
+    return env
+
+
+class VideoRecorder:
+    """Writes every episode of the wrapped env as an mp4 of the frames the agent sees (imageio)."""
+
+    def __init__(self, env: DMCPixels, folder: str):
+        self.env, self.folder, self.episode, self.images = env, folder, 0, []
+        os.makedirs(folder, exist_ok=True)
+
+    def reset(self):
+        obs, info = self.env.reset()
+        self.images = [obs[-3:].transpose(1, 2, 0)]
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.images.append(obs[-3:].transpose(1, 2, 0))
+        if terminated or truncated:
+            import imageio
+
+            imageio.mimsave(os.path.join(self.folder, f"eval-episode-{self.episode}.mp4"), self.images, fps=30)
+            self.episode += 1
+        return obs, reward, terminated, truncated, info
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+
+# ---------------------------------------------------------------- networks
+class EnsembleLinear(nn.Module):
+    """n independent linear layers in one module (weight [n, in, out]): one batched matmul serves all n members."""
+
+    def __init__(self, n: int, in_features: int, out_features: int):
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_features)  # nn.Linear's default initialisation, member by member
+        self.weight = nn.Parameter(torch.empty(n, in_features, out_features).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(n, 1, out_features).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor, members=None, detach: bool = False) -> torch.Tensor:
+        weight, bias = (self.weight.detach(), self.bias.detach()) if detach else (self.weight, self.bias)
+        if members is not None:
+            weight, bias = weight[members], bias[members]
+        return torch.baddbmm(bias, x, weight)  # x: [n, batch, in]
+
+
+class Encoder(nn.Module):
+    """DrQ's conv trunk, shared by the critic and every actor: Conv(3*stack -> 32, stride 2) then 3 Conv(32 -> 32),
+    ReLU, flattened; pixels are scaled to [0, 1]. Only the critic's loss trains it (actors see detached features)."""
+
+    def __init__(self, in_channels: int, image_size: int):
+        super().__init__()
+        self.convs = nn.Sequential(nn.Conv2d(in_channels, 32, 3, stride=2), nn.ReLU(),
+                                   nn.Conv2d(32, 32, 3, stride=1), nn.ReLU(), nn.Conv2d(32, 32, 3, stride=1), nn.ReLU(),
+                                   nn.Conv2d(32, 32, 3, stride=1), nn.ReLU(), nn.Flatten())
+        side = (image_size - 3) // 2 + 1 - 6
+        self.out_dim = 32 * side * side
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.convs(obs.float() / 255.0)
+
+
+class EnsembleCritic(nn.Module):
+    """The conv encoder, its Linear-LayerNorm-tanh embedding, and K critic heads Q_k(z, a) (Alg. 1 l.1), batched over
+    k: ReLU MLPs as DrQ's two Q heads, K of them."""
+
+    def __init__(self, num_q: int, obs_shape, act_dim: int, hidden: int, layers: int, feature_dim: int = 50):
+        super().__init__()
+        self.encoder = Encoder(obs_shape[0], obs_shape[1])
+        self.embed = nn.Sequential(nn.Linear(self.encoder.out_dim, feature_dim), nn.LayerNorm(feature_dim), nn.Tanh())
+        dims = [feature_dim + act_dim] + [hidden] * layers
+        self.hidden = nn.ModuleList(EnsembleLinear(num_q, i, o) for i, o in zip(dims[:-1], dims[1:]))
+        self.out = EnsembleLinear(num_q, hidden, 1)
+        self.num_q = num_q
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor, detach: bool = False, features=None) -> torch.Tensor:
+        """Q values [K, batch] of pixel observations (or of precomputed conv `features`); `detach` lets the actor's
+        loss reach the actions without critic weight gradients."""
+        features = self.encoder(obs) if features is None else features
+        if detach:
+            linear, norm = self.embed[0], self.embed[1]
+            h = F.linear(features.detach(), linear.weight.detach(), linear.bias.detach())
+            z = torch.tanh(F.layer_norm(h, h.shape[-1:], norm.weight.detach(), norm.bias.detach()))
+        else:
+            z = self.embed(features)
+        x = torch.cat([z, action], -1).expand(self.num_q, -1, -1)
+        for layer in self.hidden:
+            x = F.relu(layer(x, detach=detach))
+        return self.out(x, detach=detach).squeeze(-1)
+
+
+LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0  # DrQ's range, reached through a tanh
+
+
+class Actor(nn.Module):
+    """A stack of n tanh-Gaussian policy heads on the (detached) conv features, each with its own
+    Linear-LayerNorm-tanh embedding: n = 1 for the RL actor, n = M for the population, so one batched forward acts
+    for every member. Inputs and outputs are [n, batch, dim]."""
+
+    def __init__(self, n: int, feature_in: int, act_dim: int, hidden: int, action_low, action_high,
+                 feature_dim: int = 50):
+        super().__init__()
+        self.embed = EnsembleLinear(n, feature_in, feature_dim)
+        self.embed_norm_weight = nn.Parameter(torch.ones(n, 1, feature_dim))
+        self.embed_norm_bias = nn.Parameter(torch.zeros(n, 1, feature_dim))
+        self.fc1 = EnsembleLinear(n, feature_dim, hidden)
+        self.fc2 = EnsembleLinear(n, hidden, hidden)
+        self.mean_head = EnsembleLinear(n, hidden, act_dim)
+        self.log_std_head = EnsembleLinear(n, hidden, act_dim)
+        low, high = torch.as_tensor(action_low, dtype=torch.float32), torch.as_tensor(action_high, dtype=torch.float32)
+        self.register_buffer("action_scale", (high - low) / 2)
+        self.register_buffer("action_bias", (high + low) / 2)
+
+    def forward(self, features: torch.Tensor, members=None):
+        w, b = self.embed_norm_weight, self.embed_norm_bias
+        if members is not None:
+            w, b = w[members], b[members]
+        h = self.embed(features, members)
+        x = torch.tanh(torch.addcmul(b, F.layer_norm(h, h.shape[-1:]), w))
+        x = F.relu(self.fc1(x, members))
+        x = F.relu(self.fc2(x, members))
+        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(self.log_std_head(x, members)) + 1)
+        return self.mean_head(x, members), log_std
+
+    def sample(self, features: torch.Tensor, noise: Optional[torch.Tensor] = None, members=None):
+        """Reparameterised action tanh(mean + std*z)*scale + bias with z drawn per sample (unless given), its
+        tanh-corrected log-probability, and the deterministic action tanh(mean)*scale + bias."""
+        mean, log_std = self(features, members)
+        if noise is None:
+            noise = torch.randn_like(mean)
+        u = mean + log_std.exp() * noise
+        action = torch.tanh(u) * self.action_scale + self.action_bias
+        # log N(u; mean, std) - log|d action / d u|, with log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))
+        log_prob = -0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
+        log_prob = log_prob - 2 * (math.log(2) - u - F.softplus(-2 * u)) - torch.log(self.action_scale)
+        return action, log_prob.sum(-1), torch.tanh(mean) * self.action_scale + self.action_bias
+
+    def weight_matrices(self):
+        """The weight matrices that mutation touches (biases are left alone, as in the authors' code)."""
+        return [self.embed.weight, self.fc1.weight, self.fc2.weight, self.mean_head.weight, self.log_std_head.weight]
+
+
+@torch.no_grad()
+def copy_member(dst: Actor, dst_index: int, src: Actor, src_index: int) -> None:
+    for p_dst, p_src in zip(dst.parameters(), src.parameters()):
+        p_dst[dst_index].copy_(p_src[src_index])
+
+
+def random_shift(images: torch.Tensor, pad: int = 4) -> torch.Tensor:
+    """DrQ's augmentation in one batched op (as DrQ-v2): replicate-pad by `pad`, then crop back at a random integer
+    offset in [-pad, pad]^2 drawn per sample, via grid_sample on a shifted base grid."""
+    n, _, h, w = images.shape
+    padded = F.pad(images.float(), (pad, pad, pad, pad), mode="replicate")
+    eps = 1.0 / (h + 2 * pad)
+    arange = torch.linspace(-1.0 + eps, 1.0 - eps, h + 2 * pad, device=images.device)[:h]
+    base = torch.stack(torch.meshgrid(arange, arange, indexing="xy"), -1)  # [h, w, (x, y)] of the top-left crop
+    shift = torch.randint(0, 2 * pad + 1, (n, 1, 1, 2), device=images.device).float() * 2.0 / (h + 2 * pad)
+    return F.grid_sample(padded, base.unsqueeze(0) + shift, padding_mode="zeros", align_corners=False)
+
+
+# ---------------------------------------------------------------- replay buffer
+class FrameStackReplayBuffer:
+    """Stores every rendered frame once (uint8) and rebuilds the stacks at sampling time: a transition keeps the
+    indices of the frames of its observation and next observation. Every transition also carries its own ring of the
+    last L ensemble spreads sigma, zero at insertion (Alg. 1 l.10-11), advanced each time it is sampled."""
+
+    def __init__(self, capacity: int, frame_shape, frame_stack: int, act_dim: int, history_len: int, device,
+                 episode_frames: int):
+        self.capacity, self.history_len, self.device, self.stack = capacity, history_len, device, frame_stack
+        # a live transition's frames are never overwritten: one extra frame per episode, plus one stack
+        self.frame_capacity = capacity + capacity // max(episode_frames, 1) + 2 * frame_stack + 2
+        self.frames = torch.zeros(self.frame_capacity, *frame_shape, dtype=torch.uint8)
+        self.obs_frames = torch.zeros(capacity, frame_stack, dtype=torch.long)
+        self.next_obs_frames = torch.zeros(capacity, frame_stack, dtype=torch.long)
+        self.actions = torch.zeros(capacity, act_dim, device=device)
+        self.rewards = torch.zeros(capacity, device=device)
+        self.terminated = torch.zeros(capacity, device=device)  # DMC never terminates; kept for the shared target
+        self.sigma_history = torch.zeros(capacity, history_len, device=device)
+        self.sigma_count = torch.zeros(capacity, dtype=torch.long, device=device)
+        self.ptr, self.size, self.frame_ptr = 0, 0, 0
+        self.stream_stack: dict = {}  # the frame indices of each env's current observation
+
+    def nbytes(self) -> int:
+        return sum(t.numel() * t.element_size() for t in (self.frames, self.obs_frames, self.next_obs_frames,
+                                                           self.actions, self.rewards, self.terminated,
+                                                           self.sigma_history, self.sigma_count))
+
+    def _store_frame(self, frame) -> int:
+        index = self.frame_ptr
+        self.frames[index] = torch.as_tensor(frame)
+        self.frame_ptr = (self.frame_ptr + 1) % self.frame_capacity
+        return index
+
+    def add(self, obs, next_obs, actions, rewards, terminated, first, streams) -> torch.Tensor:
+        """Store a batch of transitions of the envs `streams`; `first` marks an episode's first observation, whose
+        newest frame is stored too. Returns their indices."""
+        channels = obs.shape[1] // self.stack
+        idx = (self.ptr + torch.arange(len(obs))) % self.capacity
+        for row, (i, stream) in enumerate(zip(idx.tolist(), streams)):
+            if first[row] or stream not in self.stream_stack:
+                self.stream_stack[stream] = [self._store_frame(obs[row][-channels:])] * self.stack
+            stack = self.stream_stack[stream]
+            next_stack = stack[1:] + [self._store_frame(next_obs[row][-channels:])]
+            self.obs_frames[i], self.next_obs_frames[i] = torch.tensor(stack), torch.tensor(next_stack)
+            self.stream_stack[stream] = next_stack
+        for store, rows in ((self.actions, actions), (self.rewards, rewards), (self.terminated, terminated)):
+            store[idx.to(self.device)] = torch.as_tensor(np.asarray(rows), dtype=torch.float32, device=self.device)
+        self.sigma_history[idx] = 0.0
+        self.sigma_count[idx] = 0
+        self.ptr = (self.ptr + len(obs)) % self.capacity
+        self.size = min(self.size + len(obs), self.capacity)
+        return idx.to(self.device)
+
+    def stacked(self, frame_indices: torch.Tensor) -> torch.Tensor:
+        """uint8 observations [n, stack*channels, h, w] from frame indices [n, stack]."""
+        frames = self.frames[frame_indices.reshape(-1)]
+        return frames.view(len(frame_indices), -1, *frames.shape[2:]).to(self.device, non_blocking=True)
+
+    def sample(self, batch_size: int):
+        idx = torch.randint(0, self.size, (batch_size,))
+        obs, next_obs = self.stacked(self.obs_frames[idx]), self.stacked(self.next_obs_frames[idx])
+        idx = idx.to(self.device)
+        return obs, self.actions[idx], self.rewards[idx], next_obs, self.terminated[idx], idx
+
+    def push_sigma(self, idx: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+        """Alg. 1 l.15-16: write sigma into each sampled transition's ring and return the std of its history.
+        A transition drawn twice in one batch advances once (plain index assignment, no accumulation)."""
+        slot = self.sigma_count[idx] % self.history_len
+        self.sigma_history[idx, slot] = sigma
+        self.sigma_count[idx] += 1
+        return self.sigma_history[idx].std(1)
+
+
+def dynamic_batch_size(buffer_size: int, capacity: int, batch_size: int = 256) -> int:
+    """The paper's primacy-bias remedy: small batches while the buffer is nearly empty."""
+    return int(batch_size * buffer_size / capacity) + 32
+
+
+# ---------------------------------------------------------------- truncated-variance Bellman backup
+def ensemble_spread(q_next: torch.Tensor, spread: str = "std") -> torch.Tensor:
+    """sigma = std_k (authors' code) or var_k (paper's "Q_var") of the K target values [K, batch]."""
+    if q_next.shape[0] < 2:
+        return torch.zeros_like(q_next[0])
+    return q_next.var(0) if spread == "var" else q_next.std(0)
+
+
+def overestimation_penalty(sigma: torch.Tensor, alpha_hi: float = 0.9, alpha_lo: float = 1.0) -> torch.Tensor:
+    """Q_over before truncation, eq. (4): sigma^alpha_hi where sigma > 1, sigma^alpha_lo elsewhere (Fig. 9)."""
+    return torch.where(sigma > 1, sigma.pow(alpha_hi), sigma.pow(alpha_lo))
+
+
+def truncated_variance_penalty(sigma, history_std, var_threshold=0.28, alpha_hi=0.9, alpha_lo=1.0):
+    """Eq. (4): the penalty is on while sigma is still moving (std of its history above theta), off once stable."""
+    penalty = overestimation_penalty(sigma, alpha_hi, alpha_lo)
+    return torch.where(history_std > var_threshold, penalty, torch.zeros_like(penalty))
+
+
+def next_state_value(q_next, sigma, history_std, backup="tv", var_threshold=0.28, alpha_hi=0.9, alpha_lo=1.0,
+                     redq_critics=None):
+    """V(s') before the entropy bonus, eq. (3), for every --backup mode; returns (value, penalty subtracted)."""
+    if backup in ("min", "redq"):  # clipped double-Q over the ensemble, or over a random subset (REDQ)
+        q = q_next if redq_critics is None else q_next[redq_critics]
+        return q.min(0).values, torch.zeros_like(sigma)
+    if backup == "mean":  # NV ablation
+        penalty = torch.zeros_like(sigma)
+    elif backup == "var":  # NT ablation: the penalty without truncation
+        penalty = overestimation_penalty(sigma, alpha_hi, alpha_lo)
+    else:
+        penalty = truncated_variance_penalty(sigma, history_std, var_threshold, alpha_hi, alpha_lo)
+    return q_next.mean(0) - penalty, penalty
+
+
+def bellman_target(reward, terminated, gamma, value_next, next_log_prob, alpha):
+    """Eq. (2): y = r + gamma (1 - terminated) (V(s') - alpha log pi(a'|s')); time-limit truncation bootstraps."""
+    return reward + gamma * (1.0 - terminated) * (value_next - alpha * next_log_prob)
+
+
+# ---------------------------------------------------------------- DrQ learner with the critic ensemble
+class EnsembleDrQ:
+    """The RL side of ERL-TD on DrQ (Alg. 1 l.12-22): SAC from pixels with random-shift augmentation, K critic heads
+    trained on the truncated-variance target, the target averaged over `num_augmentations` shifts of s' and the
+    critic loss summed over as many shifts of s (DrQ's K = M = 2)."""
+
+    def __init__(self, obs_shape, act_dim, action_low, action_high, args: Args, buffer: FrameStackReplayBuffer,
+                 device):
+        self.args, self.buffer = args, buffer
+        self.critic = EnsembleCritic(args.num_q, obs_shape, act_dim, args.critic_hidden, args.critic_layers,
+                                     args.feature_dim).to(device)
+        self.critic_target = EnsembleCritic(args.num_q, obs_shape, act_dim, args.critic_hidden, args.critic_layers,
+                                            args.feature_dim).to(device)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.actor = Actor(1, self.critic.encoder.out_dim, act_dim, args.actor_hidden, action_low, action_high,
+                           args.feature_dim).to(device)
+        self.log_alpha = torch.tensor(math.log(args.alpha_init), device=device, requires_grad=True)
+        self.target_entropy = -float(act_dim)
+        fused = dict(fused=True) if device.type in ("cpu", "cuda") else {}
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.policy_lr, **fused)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.q_lr, **fused)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=args.alpha_lr, **fused)
+        self.online, self.targets = list(self.critic.parameters()), list(self.critic_target.parameters())
+        self.num_updates = 0
+        self.stat_sums: dict = {}
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        """Conv features of the online encoder, detached: what every actor sees."""
+        with torch.no_grad():
+            return self.critic.encoder(obs)
+
+    def update(self, batch_size: int) -> None:
+        args = self.args
+        obs, actions, rewards, next_obs, terminated, idx = self.buffer.sample(batch_size)  # Alg. 1 l.13
+        alpha = self.log_alpha.detach().exp()
+        with torch.no_grad():  # Alg. 1 l.14-16, once per shift of s'; sigma's history advances once per update
+            per_shift = []
+            for _ in range(args.num_augmentations):
+                shifted = random_shift(next_obs)
+                next_actions, next_log_prob, _ = self.actor.sample(self.critic.encoder(shifted)[None])
+                per_shift.append((self.critic_target(shifted, next_actions[0]), next_log_prob[0]))
+            sigmas = [ensemble_spread(q_next, args.spread) for q_next, _ in per_shift]
+            history_std = self.buffer.push_sigma(idx, torch.stack(sigmas).mean(0))
+            redq = torch.randperm(args.num_q, device=idx.device)[: args.redq_subset] if args.backup == "redq" else None
+            targets, penalties = [], []
+            for (q_next, next_log_prob), sigma in zip(per_shift, sigmas):
+                value_next, penalty = next_state_value(q_next, sigma, history_std, args.backup, args.var_threshold,
+                                                       args.alpha_hi, args.alpha_lo, redq)
+                targets.append(bellman_target(rewards, terminated, args.gamma, value_next, next_log_prob, alpha))
+                penalties.append(penalty)
+            target = torch.stack(targets).mean(0)
+        critic_loss, shifted_obs = 0.0, []  # Alg. 1 l.17-19: every head, every shift of s, the same target
+        for _ in range(args.num_augmentations):
+            shifted_obs.append(random_shift(obs))
+            q = self.critic(shifted_obs[-1], actions)
+            critic_loss = critic_loss + F.mse_loss(q, target.expand_as(q))
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        if args.max_grad_norm:
+            nn.utils.clip_grad_norm_(self.critic.parameters(), args.max_grad_norm, foreach=True)
+        self.critic_optimizer.step()
+        sigma = torch.stack(sigmas).mean(0)
+        stats = {"losses/qf_loss": critic_loss.detach(), "losses/qf_values": q.detach().mean(),
+                 "q/sigma_mean": sigma.mean(), "q/penalty_mean": torch.stack(penalties).mean(),
+                 "q/truncation_fraction": (history_std > args.var_threshold).float().mean(),
+                 "q/sigma_history_std": history_std.mean()}
+
+        if self.num_updates % args.policy_frequency == 0:  # Alg. 1 l.20-21 on detached conv features, as DrQ
+            features = self.encode(shifted_obs[0])
+            new_actions, log_prob, _ = self.actor.sample(features[None])
+            q_pi = self.critic(None, new_actions[0], detach=True, features=features).mean(0)
+            actor_loss = (alpha * log_prob[0] - q_pi).mean()
+            self.actor_optimizer.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            if args.max_grad_norm:
+                nn.utils.clip_grad_norm_(self.actor.parameters(), args.max_grad_norm, foreach=True)
+            self.actor_optimizer.step()
+            stats["losses/actor_loss"] = actor_loss.detach()
+            if args.autotune:
+                alpha_loss = (self.log_alpha.exp() * (-log_prob.detach() - self.target_entropy)).mean()
+                self.alpha_optimizer.zero_grad(set_to_none=True)
+                alpha_loss.backward()
+                self.alpha_optimizer.step()
+                stats["losses/alpha_loss"] = alpha_loss.detach()
+            with torch.no_grad():  # the whole critic, encoder included, as DrQ
+                torch._foreach_lerp_(self.targets, self.online, args.tau)
+        self.num_updates += 1
+        for key, value in stats.items():  # summed on the device: no host sync until logging
+            total, count = self.stat_sums.get(key, (0.0, 0))
+            self.stat_sums[key] = (total + value, count + 1)
+
+    def pop_stats(self) -> dict:
+        """Means of the update statistics since the last call (the one host sync of logging)."""
+        out = {key: float(total) / count for key, (total, count) in self.stat_sums.items()}
+        out["losses/alpha"] = float(self.log_alpha.detach().exp())
+        self.stat_sums = {}
+        return out
+
+
+# ---------------------------------------------------------------- population and distillation mutation
+class PerMemberAdam:
+    """Adam with its state kept per population member (dim 0 of every stacked parameter): each member has its own
+    distillation optimiser as in the authors' code, and a member overwritten by a copy starts with a fresh one."""
+
+    def __init__(self, params, lr: float, betas=(0.9, 0.999), eps: float = 1e-8):
+        self.params = list(params)
+        self.lr, self.betas, self.eps = lr, betas, eps
+        self.m = [torch.zeros_like(p) for p in self.params]
+        self.v = [torch.zeros_like(p) for p in self.params]
+        self.steps = torch.zeros(self.params[0].shape[0], device=self.params[0].device)
+
+    def reset(self, members) -> None:
+        for m, v in zip(self.m, self.v):
+            m[members] = 0.0
+            v[members] = 0.0
+        self.steps[members] = 0.0
+
+    @torch.no_grad()
+    def step(self, members: torch.Tensor) -> None:
+        beta1, beta2 = self.betas
+        self.steps[members] += 1
+        t = self.steps[members]
+        for p, m, v in zip(self.params, self.m, self.v):
+            shape = (-1,) + (1,) * (p.dim() - 1)
+            g = p.grad[members]
+            m[members] = beta1 * m[members] + (1 - beta1) * g
+            v[members] = beta2 * v[members] + (1 - beta2) * g * g
+            m_hat = m[members] / (1 - beta1 ** t).view(shape)
+            v_hat = v[members] / (1 - beta2 ** t).view(shape)
+            p[members] -= self.lr * m_hat / (v_hat.sqrt() + self.eps)
+
+
+def select_next_generation(fitness: np.ndarray, num_elites: int, tournament_size: int, rng: np.random.Generator):
+    """Alg. 1 l.24-25 and ERL's selection: the best `num_elites` members are kept unchanged; M - e tournaments
+    (the best-ranked of `tournament_size` random members wins) pick the survivors; the others are replaced.
+    Returns (elites, survivors, replaced) as lists of member indices, elites best first."""
+    rank = np.argsort(-np.asarray(fitness), kind="stable")
+    elites = [int(i) for i in rank[:num_elites]]
+    winners = {int(rank[rng.integers(len(rank), size=tournament_size).min()]) for _ in range(len(rank) - num_elites)}
+    survivors = [int(i) for i in rank[num_elites:] if i in winners]
+    replaced = [int(i) for i in rank[num_elites:] if i not in winners]
+    return elites, survivors, replaced
+
+
+def refill_population(population: Actor, rl_actor: Actor, elites, replaced, optimizer: PerMemberAdam) -> list:
+    """The authors' RL-to-EA injection, every generation: the first replaced members become copies of the elites,
+    the rest copies of the RL actor. Returns the source of each replaced member ("elite" or "rl")."""
+    sources = []
+    for j, member in enumerate(replaced):
+        if j < len(elites):
+            copy_member(population, member, population, elites[j])
+            sources.append("elite")
+        else:
+            copy_member(population, member, rl_actor, 0)
+            sources.append("rl")
+    if replaced:
+        optimizer.reset(replaced)
+    return sources
+
+
+def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor: Actor,
+            buffer: FrameStackReplayBuffer, optimizer: PerMemberAdam, steps: int, batch_size: int, encode):
+    """Distillation (paper, "Distillation Mutation"): `steps` Adam steps of every student on
+    0.5 * mean((a_student - a_teacher)^2) over replay states, then one more batch whose gradient g is kept in
+    `population`'s .grad (no step) to steer the mutation. Teacher and student share one noise z per state, so the
+    loss is zero only when the two policies agree in mean and spread. All students are distilled in one batched
+    pass (their weights are disjoint slices, so the summed loss gives each its own gradient). The states are the
+    shared encoder's conv features of replayed observations (no augmentation), so only the heads learn.
+    Returns the per-student loss of the first and of the last batch."""
+    students_t = torch.as_tensor(students, device=buffer.device)
+    elite_mask = torch.as_tensor(teacher_is_elite, device=buffer.device).view(-1, 1, 1)
+    n = len(students)
+    losses = []
+    for step in range(steps + 1):
+        states = encode(buffer.sample(n * batch_size)[0]).view(n, batch_size, -1)
+        noise = torch.randn(n, batch_size, rl_actor.action_scale.shape[0], device=buffer.device)
+        with torch.no_grad():
+            flat_states, flat_noise = states.view(1, n * batch_size, -1), noise.view(1, n * batch_size, -1)
+            rl_actions = rl_actor.sample(flat_states, flat_noise)[0].view_as(noise)
+            elite_actions = population.sample(flat_states, flat_noise, members=[elite])[0].view_as(noise)
+            teacher_actions = torch.where(elite_mask, elite_actions, rl_actions)
+        student_actions = population.sample(states, noise, members=students_t)[0]
+        loss = 0.5 * (student_actions - teacher_actions).pow(2).mean((1, 2))
+        population.zero_grad(set_to_none=False)
+        loss.sum().backward()
+        if step < steps:
+            optimizer.step(students_t)
+        losses.append(loss.detach())
+    return losses[0], losses[-1]
+
+
+@torch.no_grad()
+def mutate(population: Actor, students, mutation: str, scale: float) -> torch.Tensor:
+    """Mutation of the students (never the elite); returns the L2 size of each student's change.
+    distill:         W += sign(g) |eps|, eps ~ N(0, (scale |g|)^2), every weight matrix (paper's text)
+    distill-authors: W += g + |eps|,     eps ~ N(0, (scale |g|)^2), log-std head's weight only (authors' code)
+    gaussian:        W += eps,           eps ~ N(0, (scale |W|)^2), every weight matrix (Fig. 7(a) baseline)
+    none:            no change (distillation only)
+    g is the gradient that `distill` left in .grad."""
+    students = torch.as_tensor(students, device=population.fc1.weight.device)
+    size = torch.zeros(len(students), device=students.device)
+    if mutation == "none":
+        return size
+    weights = [population.log_std_head.weight] if mutation == "distill-authors" else population.weight_matrices()
+    for w in weights:
+        if mutation == "gaussian":
+            delta = torch.randn_like(w[students]) * scale * w[students].abs()
+        else:
+            g = w.grad[students]
+            eps = torch.randn_like(g) * scale * g.abs()
+            delta = g + eps.abs() if mutation == "distill-authors" else torch.sign(g) * eps.abs()
+        w[students] += delta
+        size += delta.pow(2).sum((1, 2))
+    return size.sqrt()
+
+
+# ---------------------------------------------------------------- rollouts, evaluation
+def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, on_step=None):
+    """Step all `envs` side by side until each has finished `episodes_per_env` episodes or `frame_budget` agent
+    steps are spent, so that one batched forward picks every env's action: `policy(obs [n_envs, ...]) -> actions`.
+    `on_step(env_ids, obs, next_obs, actions, rewards, terminated, first)` sees every joint step of the active envs;
+    `first` marks the observations that open an episode (the frame-stack buffer stores their frame too).
+    Returns each env's finished episodes' returns (an env that the budget stopped before it finished any episode
+    gets its partial return) and the agent steps played."""
+    n = len(envs)
+    obs = np.stack([env.reset()[0] for env in envs])
+    todo, first = np.full(n, episodes_per_env), np.ones(n, dtype=bool)
+    running, returns, frames = np.zeros(n), [[] for _ in range(n)], 0
+    while True:
+        active = np.flatnonzero(todo > 0)
+        if frame_budget is not None:
+            active = active[: max(frame_budget - frames, 0)]
+        if active.size == 0:
+            break
+        actions = policy(obs)
+        next_obs, rewards = obs.copy(), np.zeros(n)
+        terminated, done = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        for i in active:
+            next_obs[i], rewards[i], terminated[i], truncated, _ = envs[i].step(actions[i])
+            done[i] = terminated[i] or truncated
+        frames += active.size
+        running[active] += rewards[active]
+        if on_step is not None:
+            on_step(active, obs[active], next_obs[active], actions[active], rewards[active], terminated[active],
+                    first[active])
+        first[active] = False
+        for i in active[done[active]]:
+            returns[i].append(running[i])
+            running[i], todo[i] = 0.0, todo[i] - 1
+            if todo[i] > 0:
+                next_obs[i], first[i] = envs[i].reset()[0], True
+        obs = next_obs
+    for i in range(n):
+        if not returns[i]:
+            returns[i].append(running[i])
+    return returns, frames
+
+
+def actor_policy(actor: Actor, encode, device, deterministic: bool, members=None, one_member_per_env: bool = False):
+    """Wrap an Actor as a `play_episodes` policy on pixels: one encoder pass for all envs, then env i is played by
+    member i, or all envs by one actor."""
+
+    @torch.no_grad()
+    def policy(obs):
+        features = encode(torch.as_tensor(obs, device=device))
+        features = features[:, None] if one_member_per_env else features[None]
+        action, _, mean_action = actor.sample(features, members=members)
+        chosen = mean_action if deterministic else action
+        return (chosen[:, 0] if one_member_per_env else chosen[0]).cpu().numpy()
+
+    return policy
+
+
+def evaluate(actor: Actor, encode, envs, device, members=None) -> float:
+    """Mean return of deterministic episodes, one per evaluation env, played side by side."""
+    returns, _ = play_episodes(envs, actor_policy(actor, encode, device, deterministic=True, members=members))
+    return float(np.mean([r[0] for r in returns]))
+
+
+def save_checkpoint(path, drq: EnsembleDrQ, population: Optional[Actor], elite, obs_shape, act_dim, args: Args):
+    torch.save({"args": asdict(args), "obs_shape": list(obs_shape), "act_dim": act_dim, "elite_index": elite,
+                "action_low": drq.actor.action_bias - drq.actor.action_scale,
+                "action_high": drq.actor.action_bias + drq.actor.action_scale,
+                "rl_actor": drq.actor.state_dict(), "critic": drq.critic.state_dict(),
+                "population": None if population is None else population.state_dict()}, path)
+
+
+def load_checkpoint(path, device="cpu"):
+    """Load a --save-model checkpoint safely (weights_only=True); returns (rl_actor, elite_actor or None, critic
+    with the encoder, the run's arguments as a dict)."""
+    ckpt = torch.load(path, map_location=device, weights_only=True)
+    args = ckpt["args"]
+    critic = EnsembleCritic(args["num_q"], ckpt["obs_shape"], ckpt["act_dim"], args["critic_hidden"],
+                            args["critic_layers"], args["feature_dim"]).to(device)
+    critic.load_state_dict(ckpt["critic"])
+    new_actor = lambda n: Actor(n, critic.encoder.out_dim, ckpt["act_dim"], args["actor_hidden"], ckpt["action_low"],
+                                ckpt["action_high"], args["feature_dim"]).to(device)
+    rl_actor = new_actor(1)
+    rl_actor.load_state_dict(ckpt["rl_actor"])
+    elite = None
+    if ckpt["population"] is not None and ckpt["elite_index"] is not None:
+        population = new_actor(args["pop_size"])
+        population.load_state_dict(ckpt["population"])
+        elite = new_actor(1)
+        copy_member(elite, 0, population, ckpt["elite_index"])
+    return rl_actor, elite, critic, args
+
+
+# ---------------------------------------------------------------- training loop
+def main(args: Args) -> dict:
+    validate_args(args)
+    parse_env_id(args.env_id)
+    run_name = f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    torch.use_deterministic_algorithms(args.torch_deterministic, warn_only=True)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    keep_freed_memory_in_the_heap()
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    rng = np.random.default_rng(args.seed)  # the EA's and the random phase's draws
+
+    env = make_env(args, args.seed)
+    repeat = env.action_repeat  # frames are counted in environment steps, as in the paper
+    obs_shape, act_dim = env.reset()[0].shape, env.action_low.shape[0]
+    low, high = env.action_low, env.action_high
+    learning_starts = 1000 * repeat if args.learning_starts < 0 else args.learning_starts
+    pop_envs = [make_env(args, args.seed + 1 + i) for i in range(args.pop_size)]
+    video_dir = f"videos/{run_name}" if args.capture_video else None
+    eval_envs = [make_env(args, args.seed + 10_000 + j, video_dir if j == 0 else None)
+                 for j in range(args.eval_episodes)]
+
+    writer = SummaryWriter(f"{args.log_dir}/{run_name}")
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+    buffer = FrameStackReplayBuffer(args.buffer_size, (3, args.image_size, args.image_size), args.frame_stack,
+                                    act_dim, args.var_history, device, env.episode_frames)  # Alg. 1 l.5
+    print(f"replay buffer: {buffer.nbytes() / 2 ** 30:.2f} GiB for {args.buffer_size} transitions "
+          f"({buffer.frame_capacity} frames); action repeat {repeat}", flush=True)
+    writer.add_scalar("charts/buffer_bytes", buffer.nbytes(), 0)
+    drq = EnsembleDrQ(obs_shape, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
+    encode = drq.encode
+    population, distill_optimizer, elite = None, None, None
+    if args.pop_size:  # Alg. 1 l.4: actor heads on the shared conv trunk
+        population = Actor(args.pop_size, drq.critic.encoder.out_dim, act_dim, args.actor_hidden, low, high,
+                           args.feature_dim).to(device)
+        distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
+
+    global_step, rl_frames, pop_frames_total, generation = 0, 0, 0, 0
+    next_eval = args.eval_freq or math.inf
+    next_print = args.print_freq or math.inf
+    start_time, learning_start_time, learning_start_step = time.time(), None, None
+    last_print = [0, start_time]  # frame and time of the last progress line
+    eval_history, last_eval = [], float("nan")
+    episode_return, episode_length = 0.0, 0
+
+    def run_evaluation():
+        nonlocal last_eval
+        rl_return = evaluate(drq.actor, encode, eval_envs, device)
+        writer.add_scalar("eval/rl_return", rl_return, global_step)
+        best = rl_return
+        record = {"frames": global_step, "rl_return": rl_return}
+        if elite is not None:
+            elite_return = evaluate(population, encode, eval_envs, device, members=[elite])
+            writer.add_scalar("eval/elite_return", elite_return, global_step)
+            writer.add_scalar("eval/elite_beats_rl", float(elite_return > rl_return), global_step)
+            best = max(best, elite_return)
+            record["elite_return"] = elite_return
+        writer.add_scalar("eval/return", best, global_step)  # the max, as ERL-Re2 reports
+        record["return"] = last_eval = best
+        eval_history.append(record)
+
+    def count_frames(n):
+        """Every agent step passes here with its env frames: budget, evaluations and progress are counted in it."""
+        nonlocal global_step, next_eval, next_print, learning_start_time, learning_start_step
+        global_step += n
+        if learning_start_time is None and global_step >= learning_starts:
+            learning_start_time, learning_start_step = time.time(), global_step
+        if global_step >= next_eval:
+            run_evaluation()
+            next_eval += args.eval_freq
+        if global_step >= next_print:  # frames/s and ETA from the last print on: the random phase is much faster
+            now = time.time()
+            fps = (global_step - last_print[0]) / max(now - last_print[1], 1e-9)
+            eta = (args.total_timesteps - global_step) / max(fps, 1e-9)
+            print(f"frames {global_step}/{args.total_timesteps} | {fps:.0f} frames/s | last eval {last_eval:.1f} | "
+                  f"ETA {int(eta // 3600)}h{int(eta % 3600 // 60):02d}m{int(eta % 60):02d}s", flush=True)
+            next_print += args.print_freq
+            last_print[:] = [global_step, now]
+
+    def store_rl_step(ids, obs, next_obs, actions, rewards, terminated, first):
+        """Alg. 1 l.7-11 for the RL actor, then one DrQ update per agent step once learning has started."""
+        nonlocal rl_frames, episode_return, episode_length
+        buffer.add(obs, next_obs, actions, rewards, terminated, first, [-1])
+        rl_frames += repeat
+        episode_return, episode_length = episode_return + float(rewards[0]), episode_length + 1
+        count_frames(repeat)
+        if global_step >= learning_starts:
+            drq.update(args.batch_size)
+
+    rl_policy = actor_policy(drq.actor, encode, device, deterministic=False)
+    random_policy = lambda obs: rng.uniform(low, high, size=(len(obs), act_dim)).astype(np.float32)
+
+    while global_step < args.total_timesteps:
+        pop_steps = 0
+        if population is not None and global_step >= learning_starts:
+            # (a) every member plays its episodes; their frames go into the shared buffer (Alg. 1 l.7-11)
+            member_rows = [[] for _ in range(args.pop_size)]
+
+            def store_population_step(ids, obs, next_obs, actions, rewards, terminated, first):
+                rows = buffer.add(obs, next_obs, actions, rewards, terminated, first, ids.tolist())
+                for member, row in zip(ids, rows):
+                    member_rows[member].append(row)
+                count_frames(len(ids) * repeat)
+
+            budget = math.ceil((args.total_timesteps - global_step) / repeat)
+            returns, pop_steps = play_episodes(
+                pop_envs, actor_policy(population, encode, device, deterministic=False, one_member_per_env=True),
+                args.episodes_per_member, budget, store_population_step)
+            pop_frames_total += pop_steps * repeat
+            # (b) fitness: mean return, plus (with probability q_fitness_prob) the mean ensemble Q of the members'
+            # (s, a), the paper's "both evaluation methods simultaneously" (Alg. 1 l.23)
+            fitness = np.array([np.mean(r) for r in returns])
+            q_fitness = rng.random() < args.q_fitness_prob
+            if q_fitness:
+                with torch.no_grad():
+                    for member, rows in enumerate(member_rows):
+                        if rows:
+                            rows = torch.stack(rows)
+                            q = torch.cat([drq.critic(buffer.stacked(buffer.obs_frames[chunk.cpu()]), buffer.actions[chunk])
+                                           for chunk in rows.split(256)], 1)
+                            fitness[member] += float(q.mean())
+            # (c) rank, keep the elite, select survivors, refill with copies of elite and RL actor (l.24-25)
+            elites, survivors, replaced = select_next_generation(fitness, args.num_elites, args.tournament_size, rng)
+            elite = elites[0]
+            refill_population(population, drq.actor, elites, replaced, distill_optimizer)
+            # (d) distillation mutation of every member except the kept elites (l.26)
+            students = survivors + replaced
+            teacher_is_elite = rng.random(len(students)) < args.teacher_elite_prob
+            if args.mutation != "gaussian":
+                first_loss, last_loss = distill(population, students, teacher_is_elite, elite, drq.actor, buffer,
+                                                distill_optimizer, args.distill_steps, args.distill_batch_size, encode)
+                writer.add_scalar("ea/distill_loss", float(last_loss.mean()), global_step)
+                writer.add_scalar("ea/distill_loss_before", float(first_loss.mean()), global_step)
+                writer.add_scalar("ea/teacher_is_rl", float(np.mean(~teacher_is_elite)), global_step)
+            mutation_size = mutate(population, students, args.mutation, args.mutation_scale)
+            generation += 1
+            writer.add_scalar("ea/mutation_size", float(mutation_size.mean()), global_step)
+            writer.add_scalar("ea/fitness_max", float(fitness.max()), global_step)
+            writer.add_scalar("ea/fitness_mean", float(fitness.mean()), global_step)
+            writer.add_scalar("ea/return_max", float(max(np.mean(r) for r in returns)), global_step)
+            writer.add_scalar("ea/q_fitness", float(q_fitness), global_step)
+            writer.add_scalar("ea/generation", generation, global_step)
+
+        # (e) the RL actor plays one episode, one DrQ update (batch `batch_size`) per agent step (Alg. 1 l.12-22)
+        episode_return, episode_length = 0.0, 0
+        play_episodes([env], lambda obs: (random_policy if global_step < learning_starts else rl_policy)(obs),
+                      frame_budget=math.ceil((args.total_timesteps - global_step) / repeat), on_step=store_rl_step)
+        if episode_length:
+            writer.add_scalar("charts/episodic_return", episode_return, global_step)
+            writer.add_scalar("charts/episodic_length", episode_length, global_step)
+        # (f) as many more updates as the population played agent steps, with the dynamic batch size
+        batch = dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch \
+            else args.batch_size
+        for _ in range(pop_steps):
+            drq.update(batch)
+        if drq.stat_sums:
+            for key, value in drq.pop_stats().items():
+                writer.add_scalar(key, value, global_step)
+            writer.add_scalar("charts/dynamic_batch_size", batch, global_step)
+        writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
+
+    learning_sps = None
+    if learning_start_time is not None and global_step > learning_start_step:
+        learning_sps = (global_step - learning_start_step) / (time.time() - learning_start_time)
+    if not eval_history or eval_history[-1]["frames"] != global_step:
+        run_evaluation()
+    summary = {"frames": global_step, "rl_frames": rl_frames, "population_frames": pop_frames_total,
+               "generations": generation, "updates": drq.num_updates, "learning_sps": learning_sps,
+               "final_return": last_eval, "eval_history": eval_history, "run_name": run_name,
+               "action_repeat": repeat, "buffer_bytes": buffer.nbytes()}
+    if args.save_model:
+        path = f"{args.log_dir}/{run_name}/erltd.pt"
+        save_checkpoint(path, drq, population, elite, obs_shape, act_dim, args)
+        summary["model_path"] = path
+        print(f"model saved to {path}")
+    print("summary " + json.dumps(summary), flush=True)
+    for e in [env, *pop_envs, *eval_envs]:
+        e.close()
+    writer.close()
+    return summary
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -1,0 +1,134 @@
+"""The pixel script: augmentation, frame-stack buffer, action repeat, the components it shares with the state script,
+and tiny end-to-end runs on cartpole-swingup."""
+import inspect
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+pytest.importorskip("dm_control")
+import erltd_continuous as state  # noqa: E402
+import erltd_drq_pixels as pixels  # noqa: E402
+from conftest import ROOT  # noqa: E402
+
+
+def test_random_shift_moves_each_sample_by_whole_pixels_within_4_and_differently():
+    torch.manual_seed(0)
+    images = torch.randint(0, 256, (16, 9, 84, 84), dtype=torch.uint8)
+    shifted = pixels.random_shift(images)
+    padded = F.pad(images.float(), (4, 4, 4, 4), mode="replicate")
+    shifts = []
+    for i in range(16):
+        found = [(dx, dy) for dx in range(9) for dy in range(9)
+                 if torch.allclose(shifted[i], padded[i, :, dy:dy + 84, dx:dx + 84], atol=1e-2)]
+        assert len(found) == 1, f"sample {i} is not an integer crop of the padded image"
+        shifts.append(found[0])
+    assert len(set(shifts)) > 4  # drawn per sample
+    assert all(0 <= dx <= 8 and 0 <= dy <= 8 for dx, dy in shifts)  # offsets -4..4 around the centre
+
+
+def test_frame_stack_buffer_returns_exactly_the_stored_frames_across_episode_boundaries():
+    stack, channels = 3, 3
+    buffer = pixels.FrameStackReplayBuffer(12, (channels, 4, 4), stack, 1, 15, torch.device("cpu"), episode_frames=4)
+    frame = lambda k: np.full((channels, 4, 4), k, dtype=np.uint8)  # frame k is filled with the value k
+    expected = []  # (obs stack values, next obs stack values) per transition
+    k = 0
+    for episode, length in enumerate([4, 2, 5, 4]):  # 15 transitions > capacity 12: the ring wraps
+        history = [k] * stack  # a new episode starts with its first frame repeated
+        k += 1
+        for t in range(length):
+            obs = np.concatenate([frame(v) for v in history])
+            history_next = history[1:] + [k]
+            next_obs = np.concatenate([frame(v) for v in history_next])
+            buffer.add(obs[None], next_obs[None], np.zeros((1, 1)), np.zeros(1), np.zeros(1), [t == 0], [7])
+            expected.append((history, history_next))
+            history, k = history_next, k + 1
+    expected = expected[-12:]  # the ring keeps the last 12 transitions, at positions 3..11 then 0..2
+    order = list(range(3, 12)) + list(range(0, 3))
+    obs = buffer.stacked(buffer.obs_frames[order])
+    next_obs = buffer.stacked(buffer.next_obs_frames[order])
+    for row, (h, h_next) in enumerate(expected):
+        assert obs[row, ::channels, 0, 0].tolist() == h
+        assert next_obs[row, ::channels, 0, 0].tolist() == h_next
+
+
+def test_buffer_of_100k_transitions_of_84x84_rgb_stays_under_2_5_gb():
+    frame_capacity = 100_000 + 100_000 // 125 + 8
+    assert frame_capacity * 3 * 84 * 84 + 100_000 * (2 * 3 * 8 + 15 * 4 + 8 + 16) < 2.5e9
+
+
+def test_action_repeat_sums_rewards_and_renders_once_per_agent_step():
+    repeated = pixels.DMCPixels("cartpole-swingup", seed=3, action_repeat=4, size=32, fast_render=True)
+    single = pixels.DMCPixels("cartpole-swingup", seed=3, action_repeat=1, size=32, fast_render=True)
+    repeated.reset(), single.reset()
+    renders = []
+    single_render = single.render
+    single.render = lambda: renders.append(1) or single_render()
+    action = np.array([0.7])
+    obs, reward, terminated, truncated, _ = repeated.step(action)
+    rewards = [single.step(action)[1] for _ in range(4)]
+    assert reward == pytest.approx(sum(rewards)) and reward > 0
+    assert len(renders) == 4 and obs.shape == (9, 32, 32) and obs.dtype == np.uint8
+    assert not terminated and repeated.episode_frames == 250 and single.episode_frames == 1000
+    # PlaNet's action repeat per domain
+    assert pixels.DMCPixels("cartpole-swingup", 0, size=32, fast_render=True).action_repeat == 8
+    assert pixels.DMCPixels("walker-walk", 0, size=32, fast_render=True).action_repeat == 2
+
+
+def test_shared_components_are_the_state_scripts_own():
+    for name in ["fail", "keep_freed_memory_in_the_heap", "EnsembleLinear", "copy_member", "dynamic_batch_size",
+                 "ensemble_spread", "overestimation_penalty", "truncated_variance_penalty", "next_state_value",
+                 "bellman_target", "PerMemberAdam", "select_next_generation", "refill_population", "mutate"]:
+        assert inspect.getsource(getattr(pixels, name)) == inspect.getsource(getattr(state, name)), name
+    q_next, history_std = torch.randn(4, 32) * 3, torch.rand(32)
+    for backup in ["tv", "mean", "var", "min"]:
+        sigma = pixels.ensemble_spread(q_next)
+        a = pixels.next_state_value(q_next, sigma, history_std, backup)
+        b = state.next_state_value(q_next, state.ensemble_spread(q_next), history_std, backup)
+        assert all(torch.equal(x, y) for x, y in zip(a, b))
+    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
+    fitness = np.random.default_rng(0).normal(size=7)
+    assert pixels.select_next_generation(fitness, 1, 3, rng_a) == state.select_next_generation(fitness, 1, 3, rng_b)
+
+
+def tiny_args(**overrides):
+    base = dict(env_id="cartpole-swingup", total_timesteps=2400, learning_starts=800, image_size=48, batch_size=8,
+                buffer_size=1000, actor_hidden=16, critic_hidden=16, feature_dim=8, num_q=3, pop_size=2,
+                distill_steps=1, distill_batch_size=4, eval_freq=0, eval_episodes=1, print_freq=0, fast_render=True,
+                threads=2, cuda=False, log_dir=os.path.join(ROOT, "runs", "tests"))
+    base.update(overrides)
+    return pixels.Args(**base)
+
+
+def test_smoke_run_with_population_counts_env_frames():
+    s = pixels.main(tiny_args(save_model=True))
+    assert s["action_repeat"] == 8 and s["frames"] == 2400
+    assert s["population_frames"] > 0 and s["rl_frames"] + s["population_frames"] == s["frames"]
+    assert s["generations"] >= 1 and np.isfinite(s["final_return"])
+    rl_actor, elite, critic, saved = pixels.load_checkpoint(s["model_path"])
+    assert elite is not None and saved["env_id"] == "cartpole-swingup" and critic.num_q == 3
+
+
+def test_smoke_run_plain_drq_is_deterministic():
+    runs = [pixels.main(tiny_args(pop_size=0, num_q=2, backup="min", total_timesteps=1600, seed=2)) for _ in range(2)]
+    assert runs[0]["population_frames"] == 0 and runs[0]["updates"] == (1600 - 800) // 8 + 1
+    assert runs[0]["eval_history"] == runs[1]["eval_history"]
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--env-id", "nosuch-swingup"], "unknown DMC domain 'nosuch'"),
+    (["--env-id", "cartpole-fly"], "tasks: balance, balance_sparse"),
+    (["--num-q", "1"], "--backup tv needs an ensemble"),
+    (["--pop-size", "1"], "leaves no student"),
+    (["--batch-size", "0"], "--batch-size is 0"),
+])
+def test_bad_input_exits_with_one_line(flags, message):
+    result = subprocess.run([sys.executable, "-W", "ignore", os.path.join(ROOT, "erltd_drq_pixels.py"), *flags],
+                            capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert result.returncode != 0 and "Traceback" not in result.stderr
+    lines = [line for line in result.stderr.strip().splitlines() if line.strip()]
+    assert len(lines) == 1 and message in lines[0], result.stderr
