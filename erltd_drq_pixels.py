@@ -198,9 +198,7 @@ class DMCPixels:
     def __init__(self, env_id: str, seed: int, action_repeat: int = 0, frame_stack: int = 3, size: int = 84,
                  fast_render: bool = False):
         domain, task = parse_env_id(env_id)
-        from dm_control import suite
-
-        self.env = suite.load(domain, task, task_kwargs={"random": seed})
+        self.env = import_suite().load(domain, task, task_kwargs={"random": seed})
         self.action_repeat = action_repeat or ACTION_REPEAT.get(domain, 1)
         self.size, self.camera_id = size, CAMERA_ID.get(domain, 0)
         spec = self.env.action_spec()
@@ -245,10 +243,25 @@ class DMCPixels:
         self.env.close()
 
 
+def gl_failure(error: Exception) -> str:
+    return (f"cannot render with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r} ({type(error).__name__}: {error}); "
+            f"install Mesa (apt-get install libegl1 libgl1, or libosmesa6 for osmesa) and set MUJOCO_GL=egl or osmesa")
+
+
+def import_suite():
+    """dm_control's suite, or a one-line error: it is missing, or MUJOCO_GL names no usable OpenGL."""
+    try:
+        from dm_control import suite
+    except ImportError as error:
+        fail(f"erltd_drq_pixels.py needs dm_control ({error}); pip install -r requirements.txt")
+    except Exception as error:  # dm_control checks MUJOCO_GL and loads OpenGL when it is imported
+        fail(gl_failure(error))
+    return suite
+
+
 def parse_env_id(env_id: str):
     """`domain-task` -> (domain, task), with a one-line error that lists the valid ones."""
-    from dm_control import suite
-
+    suite = import_suite()
     domain, _, task = env_id.partition("-")
     domains = sorted({d for d, _ in suite.ALL_TASKS})
     if domain not in domains:
@@ -263,12 +276,9 @@ def make_env(args: Args, seed: int, video_dir: Optional[str] = None) -> DMCPixel
     try:
         env = DMCPixels(args.env_id, seed, args.action_repeat, args.frame_stack, args.image_size, args.fast_render)
         env.reset()
-    except ImportError as error:
-        fail(f"--env-id {args.env_id} needs dm_control ({error}); pip install -r requirements.txt")
     except Exception as error:  # no usable OpenGL: say what to set or install, not a trace from inside mujoco
-        if "gl" in type(error).__name__.lower() or "gl" in str(error).lower() or "egl" in str(error).lower():
-            fail(f"cannot render with MUJOCO_GL={os.environ.get('MUJOCO_GL')} ({error}); install Mesa "
-                 f"(apt-get install libegl1 libgl1 or libosmesa6) and set MUJOCO_GL=egl or MUJOCO_GL=osmesa")
+        if any(word in f"{type(error).__name__} {error}".lower() for word in ("gl", "render", "display", "context")):
+            fail(gl_failure(error))
         raise
     if video_dir:
         env = VideoRecorder(env, video_dir)

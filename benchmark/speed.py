@@ -13,6 +13,8 @@ its median over rounds.
     python benchmark/speed.py --rounds 2
     python benchmark/speed.py --cleanrl-python /path/venv/bin/python --cleanrl-script /path/cleanrl/sac_continuous_action.py
 
+    python benchmark/speed.py --pixels   # erltd_drq_pixels.py: ERL-TD(DrQ) against DrQ mode, and rendering
+
 CleanRL's script needs gymnasium 0.29.1 (its own virtual environment); it is never part of this repository. Its
 frames/s over the same window is recovered from the cumulative "SPS:" lines it prints every 100 frames.
 """
@@ -46,6 +48,41 @@ def run_ours(flags, env_id, learning_starts, window, seed):
     return summary["learning_sps"]
 
 
+PIXEL_CONFIGS = {
+    "(p1) ERL-TD(DrQ)": [],
+    "(p2) DrQ mode": ["--pop-size", "0", "--num-q", "2", "--backup", "min"],
+}
+
+
+def run_pixels(flags, env_id, batch_size, window, seed):
+    """Learning-phase frames/s of erltd_drq_pixels.py (--fast-render) after DrQ's 1000 random agent steps."""
+    cmd = [sys.executable, "-W", "ignore", os.path.join(ROOT, "erltd_drq_pixels.py"), "--env-id", env_id,
+           "--seed", str(seed), "--batch-size", str(batch_size), "--fast-render", "--eval-freq", "0",
+           "--eval-episodes", "1", "--print-freq", "0", "--log-dir", os.path.join(ROOT, "benchmark", "out", "runs"),
+           *flags]
+    probe = subprocess.run(cmd + ["--total-timesteps", "1"], capture_output=True, text=True, check=True, cwd=ROOT)
+    summary = json.loads(next(l for l in probe.stdout.splitlines() if l.startswith("summary "))[len("summary "):])
+    learning_starts = 1000 * summary["action_repeat"]
+    out = subprocess.run(cmd + ["--total-timesteps", str(learning_starts + window)], capture_output=True, text=True,
+                         check=True, cwd=ROOT).stdout
+    summary = json.loads(next(l for l in out.splitlines() if l.startswith("summary "))[len("summary "):])
+    return summary["learning_sps"]
+
+
+def render_ms(env_id, fast, frames=200):
+    sys.path.insert(0, ROOT)
+    import time
+
+    import erltd_drq_pixels
+
+    env = erltd_drq_pixels.DMCPixels(env_id, seed=0, fast_render=fast)
+    env.reset()
+    start = time.perf_counter()
+    for _ in range(frames):
+        env.render()
+    return (time.perf_counter() - start) / frames * 1000
+
+
 def run_cleanrl(python, script, env_id, learning_starts, window, seed):
     cmd = [python, script, "--env-id", env_id, "--seed", str(seed), "--learning-starts", str(learning_starts),
            "--total-timesteps", str(learning_starts + window), "--no-cuda"]
@@ -68,9 +105,15 @@ def main():
     parser.add_argument("--cleanrl-python", help="python of a venv with CleanRL's dependencies (gymnasium 0.29.1)")
     parser.add_argument("--cleanrl-script", help="path of CleanRL's cleanrl/sac_continuous_action.py")
     parser.add_argument("--out", default=os.path.join(ROOT, "benchmark", "out", "speed.md"))
+    parser.add_argument("--pixels", action="store_true", help="time erltd_drq_pixels.py instead (and rendering)")
+    parser.add_argument("--pixel-env-id", default="cartpole-swingup")
+    parser.add_argument("--pixel-batch-size", type=int, default=32)
+    parser.add_argument("--pixel-window", type=int, default=800, help="learning frames measured (env frames)")
     args = parser.parse_args()
     if bool(args.cleanrl_python) != bool(args.cleanrl_script):
         parser.error("--cleanrl-python and --cleanrl-script go together")
+    if args.pixels:
+        return pixel_main(args)
 
     results = {name: [] for name in CONFIGS}
     if args.cleanrl_script:
@@ -101,6 +144,35 @@ def main():
         lines.append("| (b) / CleanRL SAC " + ratio("(b) SAC mode", "CleanRL SAC"))
     lines.append("| (a) / (c): how much slower REDQ mode is " + ratio("(a) ERL-TD", "(c) REDQ mode"))
     lines.append("| (a) / (b): ERL-TD against its SAC mode " + ratio("(a) ERL-TD", "(b) SAC mode"))
+    text = "\n".join(lines)
+    print(text)
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    with open(args.out, "w") as f:
+        f.write(text + "\n")
+
+
+def pixel_main(args):
+    results = {name: [] for name in PIXEL_CONFIGS}
+    renders = {"default rendering": [], "--fast-render": []}
+    for round_ in range(args.rounds):
+        for name, flags in PIXEL_CONFIGS.items():
+            results[name].append(run_pixels(flags, args.pixel_env_id, args.pixel_batch_size, args.pixel_window,
+                                            args.seed))
+            print(f"round {round_ + 1}: {name}: {results[name][-1]:.1f} frames/s", flush=True)
+        for name, fast in (("default rendering", False), ("--fast-render", True)):
+            renders[name].append(render_ms(args.pixel_env_id, fast))
+            print(f"round {round_ + 1}: {name}: {renders[name][-1]:.1f} ms per 84x84 frame", flush=True)
+    lines = [f"{args.pixel_env_id} from pixels, batch {args.pixel_batch_size}, {args.pixel_window} learning frames "
+             f"after 1000 random agent steps, --fast-render, {args.rounds} round(s), median; {datetime.date.today()}, "
+             f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, MUJOCO_GL="
+             f"{os.environ.get('MUJOCO_GL', 'egl')}", "", "| configuration | frames/s | per round |", "|-|-|-|"]
+    for name, values in results.items():
+        lines.append(f"| {name} | {statistics.median(values):.2f} | {', '.join(f'{v:.2f}' for v in values)} |")
+    ratios = [a / b for a, b in zip(results["(p1) ERL-TD(DrQ)"], results["(p2) DrQ mode"])]
+    lines.append(f"| (p1) / (p2) | {statistics.median(ratios):.2f} | {', '.join(f'{r:.2f}' for r in ratios)} |")
+    lines += ["", "| rendering | ms per frame | per round |", "|-|-|-|"]
+    for name, values in renders.items():
+        lines.append(f"| {name} | {statistics.median(values):.1f} | {', '.join(f'{v:.1f}' for v in values)} |")
     text = "\n".join(lines)
     print(text)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)

@@ -104,13 +104,16 @@ def tiny_args(**overrides):
     return pixels.Args(**base)
 
 
-def test_smoke_run_with_population_counts_env_frames():
-    s = pixels.main(tiny_args(save_model=True))
+def test_smoke_run_with_population_counts_env_frames(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # --capture-video writes under ./videos
+    s = pixels.main(tiny_args(save_model=True, capture_video=True))
     assert s["action_repeat"] == 8 and s["frames"] == 2400
     assert s["population_frames"] > 0 and s["rl_frames"] + s["population_frames"] == s["frames"]
     assert s["generations"] >= 1 and np.isfinite(s["final_return"])
     rl_actor, elite, critic, saved = pixels.load_checkpoint(s["model_path"])
     assert elite is not None and saved["env_id"] == "cartpole-swingup" and critic.num_q == 3
+    videos = list((tmp_path / "videos").glob("*/eval-episode-*.mp4"))
+    assert len(videos) == 2 and all(v.stat().st_size > 1000 for v in videos)  # the RL actor's and the elite's
 
 
 def test_smoke_run_plain_drq_is_deterministic():
@@ -126,9 +129,13 @@ def test_smoke_run_plain_drq_is_deterministic():
     (["--pop-size", "1"], "leaves no student"),
     (["--batch-size", "0"], "--batch-size is 0"),
 ])
-def test_bad_input_exits_with_one_line(flags, message):
+def test_bad_input_exits_with_one_line(flags, message, gl="egl"):
     result = subprocess.run([sys.executable, "-W", "ignore", os.path.join(ROOT, "erltd_drq_pixels.py"), *flags],
-                            capture_output=True, text=True, timeout=120, cwd=ROOT)
+                            capture_output=True, text=True, timeout=120, cwd=ROOT, env=dict(os.environ, MUJOCO_GL=gl))
     assert result.returncode != 0 and "Traceback" not in result.stderr
     lines = [line for line in result.stderr.strip().splitlines() if line.strip()]
     assert len(lines) == 1 and message in lines[0], result.stderr
+
+
+def test_unusable_opengl_says_what_to_install_or_set():
+    test_bad_input_exits_with_one_line(["--total-timesteps", "100"], "set MUJOCO_GL=egl or osmesa", gl="nonsense")
