@@ -4,8 +4,6 @@ import dataclasses
 import glob
 import math
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -14,7 +12,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 import erltd_continuous as erl
-from conftest import ROOT
+from conftest import ROOT, assert_one_line_error
 
 
 # ---------------------------------------------------------------- truncated-variance backup, eq. (2)-(4)
@@ -464,12 +462,7 @@ def test_same_seed_same_learning_curve():
     (["--gamma", "1.5"], "--gamma 1.5"),
 ])
 def test_bad_input_exits_with_one_line(flags, message):
-    result = subprocess.run([sys.executable, "-W", "ignore", os.path.join(ROOT, "erltd_continuous.py"), *flags],
-                            capture_output=True, text=True, timeout=120, cwd=ROOT)
-    assert result.returncode != 0
-    assert "Traceback" not in result.stderr
-    lines = [line for line in result.stderr.strip().splitlines() if line.strip()]
-    assert len(lines) == 1 and message in lines[0], result.stderr
+    assert_one_line_error("erltd_continuous.py", flags, message)
 
 
 def test_capture_video_writes_evaluation_videos(tmp_path, monkeypatch):

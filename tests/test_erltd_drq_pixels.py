@@ -2,8 +2,6 @@
 and tiny end-to-end runs on cartpole-swingup."""
 import inspect
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -13,7 +11,7 @@ import torch.nn.functional as F
 pytest.importorskip("dm_control")
 import erltd_continuous as state  # noqa: E402
 import erltd_drq_pixels as pixels  # noqa: E402
-from conftest import ROOT  # noqa: E402
+from conftest import ROOT, assert_one_line_error  # noqa: E402
 
 
 def test_random_shift_moves_each_sample_by_whole_pixels_within_4_and_differently():
@@ -129,13 +127,10 @@ def test_smoke_run_plain_drq_is_deterministic():
     (["--pop-size", "1"], "leaves no student"),
     (["--batch-size", "0"], "--batch-size is 0"),
 ])
-def test_bad_input_exits_with_one_line(flags, message, gl="egl"):
-    result = subprocess.run([sys.executable, "-W", "ignore", os.path.join(ROOT, "erltd_drq_pixels.py"), *flags],
-                            capture_output=True, text=True, timeout=120, cwd=ROOT, env=dict(os.environ, MUJOCO_GL=gl))
-    assert result.returncode != 0 and "Traceback" not in result.stderr
-    lines = [line for line in result.stderr.strip().splitlines() if line.strip()]
-    assert len(lines) == 1 and message in lines[0], result.stderr
+def test_bad_input_exits_with_one_line(flags, message):
+    assert_one_line_error("erltd_drq_pixels.py", flags, message, MUJOCO_GL="egl")
 
 
 def test_unusable_opengl_says_what_to_install_or_set():
-    test_bad_input_exits_with_one_line(["--total-timesteps", "100"], "set MUJOCO_GL=egl or osmesa", gl="nonsense")
+    assert_one_line_error("erltd_drq_pixels.py", ["--total-timesteps", "100"], "set MUJOCO_GL=egl or osmesa",
+                          MUJOCO_GL="nonsense")
