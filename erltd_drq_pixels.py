@@ -897,8 +897,8 @@ def main(args: Args) -> dict:
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
     buffer = FrameStackReplayBuffer(args.buffer_size, (3, args.image_size, args.image_size), args.frame_stack,
                                     act_dim, args.var_history, device, env.episode_frames)  # Alg. 1 l.5
-    print(f"replay buffer: {buffer.nbytes() / 2 ** 30:.2f} GiB for {args.buffer_size} transitions "
-          f"({buffer.frame_capacity} frames); action repeat {repeat}", flush=True)
+    print(f"replay buffer: {buffer.nbytes():,} bytes ({buffer.nbytes() / 2 ** 30:.2f} GiB) for {args.buffer_size} "
+          f"transitions ({buffer.frame_capacity} frames); action repeat {repeat}", flush=True)
     writer.add_scalar("charts/buffer_bytes", buffer.nbytes(), 0)
     drq = EnsembleDrQ(obs_shape, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
     encode = drq.encode
