@@ -74,11 +74,22 @@ class Args:
     autotune: bool = True
     """tune the entropy temperature towards the target entropy -|A|"""
     policy_frequency: int = 2
-    """update the actor, the temperature and the targets every this many critic updates"""
+    """update the actor and the temperature every this many critic updates"""
+    policy_delay_compensation: bool = False
+    """at each delayed actor step, update actor and temperature --policy-frequency times (TD3-style, CleanRL's SAC)"""
+    target_frequency: int = 0
+    """soft-update the target critics and target actor every this many critic updates (0: with each actor step, as
+    the authors' code; CleanRL: 1)"""
+    next_action_actor: Literal["target", "online"] = "target"
+    """the actor that draws a' and log pi(a'|s') in the target: the target actor (authors) or the actor (CleanRL)"""
+    actor_q: Literal["mean", "min"] = "mean"
+    """the actor maximises the mean of the K critics (authors' code) or their min (CleanRL's two critics)"""
     max_grad_norm: float = 10.0
-    """gradient-norm clip of actor and critics"""
+    """gradient-norm clip of actor and critics (0: no clipping, as CleanRL)"""
     actor_hidden: int = 256
     """width of the two hidden layers of every actor (RL and population)"""
+    actor_log_std: Literal["clamp", "tanh"] = "clamp"
+    """log-std head: clamped to [-20, 2] (authors' code) or tanh-squashed into [-5, 2] (CleanRL, SpinUp)"""
 
     # Critic ensemble and truncated-variance backup
     num_q: int = 4
@@ -87,6 +98,10 @@ class Args:
     """width of the critics' hidden layers (256 is a sensible CPU choice)"""
     critic_layers: int = 3
     """number of hidden layers of every critic"""
+    critic_norm: Literal["layernorm", "none"] = "layernorm"
+    """LayerNorm after every hidden layer of the critics (authors' code) or none (CleanRL)"""
+    critic_activation: Literal["leaky_relu", "relu"] = "leaky_relu"
+    """the critics' hidden activation: leaky ReLU (authors' code) or ReLU (CleanRL)"""
     backup: Literal["tv", "mean", "var", "min", "redq"] = "tv"
     """Bellman target: tv (truncated variance), mean (NV), var (NT, penalty always on), min (clipped double-Q), redq"""
     spread: Literal["std", "var"] = "std"
@@ -125,6 +140,9 @@ class Args:
     """distill (paper), distill-authors (authors' code), gaussian (Fig. 7(a) baseline), none (distillation only)"""
     mutation_scale: float = 0.1
     """mutation noise relative to |gradient| (distill*) or to |weight| (gaussian)"""
+    distill_noise: Literal["independent", "shared"] = "independent"
+    """noise z of teacher and student actions in distillation: independent (authors' code) or one z for both (then a
+    fresh copy of its own teacher has gradient 0 and is not mutated)"""
 
     # Evaluation and diagnostics
     eval_freq: int = 5000
@@ -139,7 +157,7 @@ def validate_args(args: Args) -> None:
     """Impossible settings end the run with one line that says what to do."""
     sizes = dict(total_timesteps=1, buffer_size=1, batch_size=1, num_q=1, critic_hidden=1, critic_layers=1,
                  actor_hidden=1, var_history=2, episodes_per_member=1, distill_batch_size=1, eval_episodes=1,
-                 policy_frequency=1, tournament_size=1, redq_subset=1, num_elites=1, learning_starts=0, pop_size=0,
+                 policy_frequency=1, target_frequency=0, tournament_size=1, redq_subset=1, num_elites=1, learning_starts=0, pop_size=0,
                  distill_steps=0, eval_freq=0, bias_eval_freq=0, threads=0, print_freq=0)
     for name, least in sizes.items():
         if getattr(args, name) < least:
@@ -149,6 +167,10 @@ def validate_args(args: Args) -> None:
             fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; a probability lies in [0, 1]")
     if not (0.0 < args.tau <= 1.0 and 0.0 <= args.gamma <= 1.0):
         fail(f"--tau {args.tau} must lie in (0, 1] and --gamma {args.gamma} in [0, 1]")
+    if args.max_grad_norm < 0:
+        fail(f"--max-grad-norm is {args.max_grad_norm}; use a positive norm, or 0 for no clipping")
+    if args.actor_q == "min" and args.num_q < 2:
+        fail("--actor-q min needs an ensemble: use --num-q 2 or more")
     if args.num_q < 2 and args.backup != "mean":
         fail(f"--backup {args.backup} needs an ensemble: use --num-q 2 or more (or --backup mean with one critic)")
     if args.backup == "redq" and args.redq_subset > args.num_q:
@@ -215,10 +237,13 @@ class EnsembleLinear(nn.Module):
 
 
 class EnsembleCritic(nn.Module):
-    """K critics Q_k(s, a) (Alg. 1 l.1): Linear-LayerNorm-leaky ReLU hidden layers, batched over k."""
+    """K critics Q_k(s, a) (Alg. 1 l.1): Linear-LayerNorm-leaky ReLU hidden layers (authors' code; LayerNorm off and
+    ReLU for CleanRL's critic), batched over k."""
 
-    def __init__(self, num_q: int, obs_dim: int, act_dim: int, hidden: int, layers: int):
+    def __init__(self, num_q: int, obs_dim: int, act_dim: int, hidden: int, layers: int, norm: str = "layernorm",
+                 activation: str = "leaky_relu"):
         super().__init__()
+        self.norm, self.activation = norm == "layernorm", F.leaky_relu if activation == "leaky_relu" else F.relu
         dims = [obs_dim + act_dim] + [hidden] * layers
         self.hidden = nn.ModuleList(EnsembleLinear(num_q, i, o) for i, o in zip(dims[:-1], dims[1:]))
         self.norm_weight = nn.ParameterList(nn.Parameter(torch.ones(num_q, 1, hidden)) for _ in range(layers))
@@ -232,19 +257,21 @@ class EnsembleCritic(nn.Module):
         for layer, w, b in zip(self.hidden, self.norm_weight, self.norm_bias):
             w, b = (w.detach(), b.detach()) if detach else (w, b)
             h = layer(x, detach=detach)
-            x = F.leaky_relu(torch.addcmul(b, F.layer_norm(h, h.shape[-1:]), w))
+            x = self.activation(torch.addcmul(b, F.layer_norm(h, h.shape[-1:]), w) if self.norm else h)
         return self.out(x, detach=detach).squeeze(-1)
 
 
-LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+LOG_STD_MIN, LOG_STD_MAX, TANH_LOG_STD_MIN = -20.0, 2.0, -5.0
 
 
 class Actor(nn.Module):
     """A stack of n tanh-Gaussian policies with their own weights: n = 1 for the RL actor, n = M for the population,
     so one batched forward acts for every member. Inputs and outputs are [n, batch, dim]."""
 
-    def __init__(self, n: int, obs_dim: int, act_dim: int, hidden: int, action_low, action_high):
+    def __init__(self, n: int, obs_dim: int, act_dim: int, hidden: int, action_low, action_high,
+                 log_std: str = "clamp"):
         super().__init__()
+        self.tanh_log_std = log_std == "tanh"
         self.fc1 = EnsembleLinear(n, obs_dim, hidden)
         self.fc2 = EnsembleLinear(n, hidden, hidden)
         self.mean_head = EnsembleLinear(n, hidden, act_dim)
@@ -256,7 +283,11 @@ class Actor(nn.Module):
     def forward(self, obs: torch.Tensor, members=None):
         x = F.relu(self.fc1(obs, members))
         x = F.relu(self.fc2(x, members))
-        log_std = self.log_std_head(x, members).clamp(LOG_STD_MIN, LOG_STD_MAX)
+        log_std = self.log_std_head(x, members)
+        if self.tanh_log_std:  # CleanRL/SpinUp: squash into [-5, 2], std 0.22 at initialisation instead of 1
+            log_std = TANH_LOG_STD_MIN + 0.5 * (LOG_STD_MAX - TANH_LOG_STD_MIN) * (torch.tanh(log_std) + 1)
+        else:
+            log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
         return self.mean_head(x, members), log_std
 
     def sample(self, obs: torch.Tensor, noise: Optional[torch.Tensor] = None, members=None):
@@ -374,11 +405,11 @@ class EnsembleSAC:
 
     def __init__(self, obs_dim, act_dim, action_low, action_high, args: Args, buffer: ReplayBuffer, device):
         self.args, self.buffer = args, buffer
-        self.actor = Actor(1, obs_dim, act_dim, args.actor_hidden, action_low, action_high).to(device)
-        self.actor_target = Actor(1, obs_dim, act_dim, args.actor_hidden, action_low, action_high).to(device)
-        self.critic = EnsembleCritic(args.num_q, obs_dim, act_dim, args.critic_hidden, args.critic_layers).to(device)
-        self.critic_target = EnsembleCritic(args.num_q, obs_dim, act_dim, args.critic_hidden, args.critic_layers)
-        self.critic_target.to(device)
+        new_actor = lambda: Actor(1, obs_dim, act_dim, args.actor_hidden, action_low, action_high, args.actor_log_std)
+        new_critic = lambda: EnsembleCritic(args.num_q, obs_dim, act_dim, args.critic_hidden, args.critic_layers,
+                                            args.critic_norm, args.critic_activation)
+        self.actor, self.actor_target = new_actor().to(device), new_actor().to(device)
+        self.critic, self.critic_target = new_critic().to(device), new_critic().to(device)
         self.actor_target.load_state_dict(self.actor.state_dict())
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.log_alpha = torch.tensor(math.log(args.alpha_init), device=device, requires_grad=True)
@@ -393,8 +424,10 @@ class EnsembleSAC:
         self.stat_sums: dict = {}
 
     def target_values(self, next_obs):
-        """Q_k(s', a') of the target critics [K, batch] for a' ~ pi_target(s'), and log pi_target(a'|s')."""
-        next_actions, next_log_prob, _ = self.actor_target.sample(next_obs[None])
+        """Q_k(s', a') of the target critics [K, batch] for a' ~ pi_target(s'), and log pi_target(a'|s') (or a' from
+        the online actor with --next-action-actor online, as CleanRL)."""
+        actor = self.actor_target if self.args.next_action_actor == "target" else self.actor
+        next_actions, next_log_prob, _ = actor.sample(next_obs[None])
         return self.critic_target(next_obs, next_actions[0]), next_log_prob[0]
 
     def critic_loss(self, obs, actions, target):
@@ -403,9 +436,11 @@ class EnsembleSAC:
         return F.mse_loss(q, target.expand_as(q)), q.detach().mean()
 
     def actor_loss(self, obs, alpha):
-        """Alg. 1 l.21: alpha log pi(a|s) - mean_k Q_k(s, a), a ~ pi(s) reparameterised; critic weights detached."""
+        """Alg. 1 l.21: alpha log pi(a|s) - mean_k Q_k(s, a), a ~ pi(s) reparameterised; critic weights detached.
+        --actor-q min uses min_k Q_k instead (CleanRL's SAC)."""
         new_actions, log_prob, _ = self.actor.sample(obs[None])
-        q_pi = self.critic(obs, new_actions[0], detach=True).mean(0)
+        q_all = self.critic(obs, new_actions[0], detach=True)
+        q_pi = q_all.min(0).values if self.args.actor_q == "min" else q_all.mean(0)
         return (alpha * log_prob[0] - q_pi).mean(), log_prob.detach()
 
     def update(self, batch_size: int) -> None:
@@ -423,7 +458,8 @@ class EnsembleSAC:
         critic_loss, q_mean = self.critic_loss(obs, actions, target)
         self.critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
-        nn.utils.clip_grad_norm_(self.critic.parameters(), args.max_grad_norm, foreach=True)
+        if args.max_grad_norm:
+            nn.utils.clip_grad_norm_(self.critic.parameters(), args.max_grad_norm, foreach=True)
         self.critic_optimizer.step()
         stats = {"losses/qf_loss": critic_loss.detach(), "losses/qf_values": q_mean,
                  "q/sigma_mean": sigma.mean(), "q/penalty_mean": penalty.mean(),
@@ -431,24 +467,33 @@ class EnsembleSAC:
                  "q/sigma_history_std": history_std.mean()}
 
         if self.num_updates % args.policy_frequency == 0:  # Alg. 1 l.20-21, delayed as in the authors' code
-            actor_loss, log_prob = self.actor_loss(obs, alpha)
-            self.actor_optimizer.zero_grad(set_to_none=True)
-            actor_loss.backward()
-            nn.utils.clip_grad_norm_(self.actor.parameters(), args.max_grad_norm, foreach=True)
-            self.actor_optimizer.step()
-            stats["losses/actor_loss"] = actor_loss.detach()
-            if args.autotune:
-                alpha_loss = (self.log_alpha.exp() * (-log_prob - self.target_entropy)).mean()
-                self.alpha_optimizer.zero_grad(set_to_none=True)
-                alpha_loss.backward()
-                self.alpha_optimizer.step()
-                stats["losses/alpha_loss"] = alpha_loss.detach()
+            for _ in range(args.policy_frequency if args.policy_delay_compensation else 1):
+                self.actor_and_alpha_step(obs, stats)
+        target_frequency = args.target_frequency or args.policy_frequency
+        if self.num_updates % target_frequency == 0:  # Alg. 1 l.22
             with torch.no_grad():
                 torch._foreach_lerp_(self.targets, self.online, args.tau)
         self.num_updates += 1
         for key, value in stats.items():  # summed on the device: no host sync until logging
             total, count = self.stat_sums.get(key, (0.0, 0))
             self.stat_sums[key] = (total + value, count + 1)
+
+    def actor_and_alpha_step(self, obs, stats: dict) -> None:
+        """Alg. 1 l.21: one actor step, then one temperature step towards the target entropy -|A|."""
+        args = self.args
+        actor_loss, log_prob = self.actor_loss(obs, self.log_alpha.detach().exp())
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        if args.max_grad_norm:
+            nn.utils.clip_grad_norm_(self.actor.parameters(), args.max_grad_norm, foreach=True)
+        self.actor_optimizer.step()
+        stats["losses/actor_loss"] = actor_loss.detach()
+        if args.autotune:
+            alpha_loss = (self.log_alpha.exp() * (-log_prob - self.target_entropy)).mean()
+            self.alpha_optimizer.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            self.alpha_optimizer.step()
+            stats["losses/alpha_loss"] = alpha_loss.detach()
 
     def pop_stats(self) -> dict:
         """Means of the update statistics since the last call (the one host sync of logging)."""
@@ -671,7 +716,7 @@ def load_checkpoint(path, device="cpu"):
     ckpt = torch.load(path, map_location=device, weights_only=True)
     args = ckpt["args"]
     new_actor = lambda n: Actor(n, ckpt["obs_dim"], ckpt["act_dim"], args["actor_hidden"], ckpt["action_low"],
-                                ckpt["action_high"]).to(device)
+                                ckpt["action_high"], args.get("actor_log_std", "clamp")).to(device)
     rl_actor = new_actor(1)
     rl_actor.load_state_dict(ckpt["rl_actor"])
     elite = None
@@ -681,7 +726,8 @@ def load_checkpoint(path, device="cpu"):
         elite = new_actor(1)
         copy_member(elite, 0, population, ckpt["elite_index"])
     critic = EnsembleCritic(args["num_q"], ckpt["obs_dim"], ckpt["act_dim"], args["critic_hidden"],
-                            args["critic_layers"]).to(device)
+                            args["critic_layers"], args.get("critic_norm", "layernorm"),
+                            args.get("critic_activation", "leaky_relu")).to(device)
     critic.load_state_dict(ckpt["critic"])
     return rl_actor, elite, critic, args
 
@@ -730,7 +776,8 @@ def main(args: Args) -> dict:
     sac = EnsembleSAC(obs_dim, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
     population, distill_optimizer, elite = None, None, None
     if args.pop_size:  # Alg. 1 l.4
-        population = Actor(args.pop_size, obs_dim, act_dim, args.actor_hidden, low, high).to(device)
+        population = Actor(args.pop_size, obs_dim, act_dim, args.actor_hidden, low, high, args.actor_log_std)
+        population.to(device)
         distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
 
     global_step, rl_frames, pop_frames_total, generation = 0, 0, 0, 0

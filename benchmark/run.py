@@ -12,6 +12,12 @@ Every job has its folder `<out>/<env>/<variant>/seed<k>/` with `log.txt`, its Te
 once it has succeeded, `done.json` (the script's final summary). A job with `done.json` is never rerun: to resume
 a grid, run the same command again. A failed job is reported with its log path and does not stop the others.
 Read the results with `benchmark/report.py <out>`.
+
+The variant `cleanrl` runs CleanRL's own SAC (`--cleanrl-script`, e.g. a checkout's cleanrl/sac_continuous_action.py,
+with `--cleanrl-python` from a venv that has its dependencies: gymnasium 0.29.1) as the reference, with the same
+env, seed, frames and threads (OMP_NUM_THREADS) and `--cleanrl-extra` flags; its TensorBoard run lands in the job's
+`runs/` under the name `<env>__cleanrl__<seed>__<time>`. Compare it with `sac-cleanrl`, our SAC mode on CleanRL's
+schedule, networks and learning rates (local pool only).
 """
 import argparse
 import concurrent.futures
@@ -30,6 +36,12 @@ STATE_SCRIPT, PIXEL_SCRIPT = "erltd_continuous.py", "erltd_drq_pixels.py"
 VARIANTS = {
     "erltd": [],
     "sac": ["--pop-size", "0", "--num-q", "2", "--backup", "min"],  # the SAC baseline (on pixels: plain DrQ)
+    # SAC mode on CleanRL's sac_continuous_action.py settings (give its size with --extra "--critic-hidden 256
+    # --critic-layers 2"); everything else there (batch 256, tau, gamma, alpha_0 = 1) is already the same
+    "sac-cleanrl": ["--pop-size", "0", "--num-q", "2", "--backup", "min", "--q-lr", "1e-3", "--policy-lr", "3e-4",
+                    "--alpha-lr", "1e-3", "--policy-delay-compensation", "--target-frequency", "1",
+                    "--next-action-actor", "online", "--actor-q", "min", "--critic-norm", "none",
+                    "--critic-activation", "relu", "--actor-log-std", "tanh", "--max-grad-norm", "0"],
     "tv": ["--backup", "tv"],  # Fig. 7(b)
     "mean": ["--backup", "mean"],  # Fig. 7(b) NV
     "var": ["--backup", "var"],  # Fig. 7(b) NT
@@ -59,12 +71,28 @@ def job_command(env_id, variant, seed, flags, total_timesteps, threads, extra):
     return cmd + extra + flags  # the variant's own flags come last and win over --extra
 
 
-def run_job(cmd, workdir):
-    """Run one job in `workdir` (its log goes to log.txt); returns (exit code, the script's summary or None)."""
+def cleanrl_command(python, script, env_id, seed, total_timesteps, extra):
+    cmd = [python, script, "--env-id", env_id, "--seed", str(seed), "--exp-name", "cleanrl", "--no-cuda"]
+    return cmd + (["--total-timesteps", str(total_timesteps)] if total_timesteps else []) + extra
+
+
+def run_job(cmd, workdir, threads=None):
+    """Run one job in `workdir` (its log goes to log.txt); returns (exit code, the script's summary or None).
+    A job that is not one of our scripts (the CleanRL reference) has no summary line: its summary records the
+    command, once it exited 0 and left a TensorBoard run."""
     os.makedirs(workdir, exist_ok=True)
+    ours = os.path.basename(cmd[0]) in (STATE_SCRIPT, PIXEL_SCRIPT)
+    env = dict(os.environ)
+    if not ours:  # CleanRL: its package on the path, torch's threads from OMP_NUM_THREADS
+        env["PYTHONPATH"] = os.path.dirname(os.path.dirname(os.path.abspath(cmd[1])))
+        env["OMP_NUM_THREADS"] = str(threads or 1)
     with open(os.path.join(workdir, "log.txt"), "w") as log:
-        rc = subprocess.run([sys.executable, "-W", "ignore", *cmd], stdout=log, stderr=subprocess.STDOUT,
-                            cwd=workdir).returncode
+        rc = subprocess.run([sys.executable, "-W", "ignore", *cmd] if ours else cmd, stdout=log,
+                            stderr=subprocess.STDOUT, cwd=workdir, env=env).returncode
+    if not ours:
+        has_events = any(n.startswith("events.out.tfevents") for _, _, ns in os.walk(os.path.join(workdir, "runs"))
+                         for n in ns)
+        return rc, ({"reference": "cleanrl", "command": cmd} if rc == 0 and has_events else None)
     summary = None
     with open(os.path.join(workdir, "log.txt")) as log:
         for line in log:
@@ -117,12 +145,21 @@ def main(argv=None):
     parser.add_argument("--ray", action="store_true", help="run the jobs as tasks of a local Ray")
     parser.add_argument("--ray-address", help="address of a Ray cluster (implies --ray)")
     parser.add_argument("--progress-every", type=float, default=30.0, help="seconds between progress lines")
+    parser.add_argument("--cleanrl-python", help="python of the venv that runs CleanRL (for the variant cleanrl)")
+    parser.add_argument("--cleanrl-script", help="CleanRL's sac_continuous_action.py (for the variant cleanrl)")
+    parser.add_argument("--cleanrl-extra", default="", help="flags of every cleanrl job, e.g. '--learning-starts 5000'")
     args = parser.parse_args(argv)
 
     variants = {}
     for spec in args.variants:
         name, _, flags = spec.partition("=")
-        if flags:
+        if name == "cleanrl":
+            if not (args.cleanrl_python and args.cleanrl_script and os.path.isfile(args.cleanrl_script)):
+                parser.error("the variant cleanrl needs --cleanrl-python and an existing --cleanrl-script")
+            if args.ray or args.ray_address:
+                parser.error("the variant cleanrl runs on the local pool only (drop --ray)")
+            variants[name] = None
+        elif flags:
             variants[name] = shlex.split(flags)
         elif name in VARIANTS:
             variants[name] = VARIANTS[name]
@@ -141,8 +178,12 @@ def main(argv=None):
                 if os.path.isfile(os.path.join(workdir, "done.json")):
                     skipped += 1
                     continue
-                jobs.append((workdir, job_command(env_id, name, seed, flags, args.total_timesteps, args.threads,
-                                                  extra)))
+                if flags is None:
+                    cmd = cleanrl_command(args.cleanrl_python, args.cleanrl_script, env_id, seed,
+                                          args.total_timesteps, shlex.split(args.cleanrl_extra))
+                else:
+                    cmd = job_command(env_id, name, seed, flags, args.total_timesteps, args.threads, extra)
+                jobs.append((workdir, cmd))
     print(f"{len(jobs)} jobs to run, {skipped} already done (in {args.out})", flush=True)
     start, done, failed = time.time(), 0, []
 
@@ -186,7 +227,7 @@ def main(argv=None):
         ray.shutdown()
     else:
         with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
-            pending = {pool.submit(run_job, cmd, workdir): workdir for workdir, cmd in jobs}
+            pending = {pool.submit(run_job, cmd, workdir, args.threads): workdir for workdir, cmd in jobs}
             while pending:
                 finished, _ = concurrent.futures.wait(pending, timeout=args.progress_every,
                                                       return_when=concurrent.futures.FIRST_COMPLETED)
