@@ -303,6 +303,10 @@ class Actor(nn.Module):
         log_prob = log_prob - 2 * (math.log(2) - u - F.softplus(-2 * u)) - torch.log(self.action_scale)
         return action, log_prob.sum(-1), torch.tanh(mean) * self.action_scale + self.action_bias
 
+    def deterministic_action(self, obs: torch.Tensor, members=None) -> torch.Tensor:
+        """tanh(mean) * scale + bias, drawing no noise (evaluation must not move the training random state)."""
+        return torch.tanh(self(obs, members)[0]) * self.action_scale + self.action_bias
+
     def weight_matrices(self):
         """The weight matrices that mutation touches (biases are left alone, as in the authors' code)."""
         return [self.fc1.weight, self.fc2.weight, self.mean_head.weight, self.log_std_head.weight]
@@ -565,26 +569,28 @@ def refill_population(population: Actor, rl_actor: Actor, elites, replaced, opti
 
 
 def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor: Actor, buffer: ReplayBuffer,
-            optimizer: PerMemberAdam, steps: int, batch_size: int):
+            optimizer: PerMemberAdam, steps: int, batch_size: int, noise: str = "independent"):
     """Distillation (paper, "Distillation Mutation"): `steps` Adam steps of every student on
     0.5 * mean((a_student - a_teacher)^2) over replay states, then one more batch whose gradient g is kept in
-    `population`'s .grad (no step) to steer the mutation. Teacher and student share one noise z per state, so the
-    loss is zero only when the two policies agree in mean and spread. All students are distilled in one batched
-    pass (their weights are disjoint slices, so the summed loss gives each its own gradient).
-    Returns the per-student loss of the first and of the last batch."""
+    `population`'s .grad (no step) to steer the mutation. Teacher and student actions are reparameterised samples
+    with independent noise (authors' code), so a copy of its own teacher still gets a gradient; `noise="shared"`
+    uses one z per state for both, which makes the loss zero only when the two policies agree in mean and spread.
+    All students are distilled in one batched pass (their weights are disjoint slices, so the summed loss gives
+    each its own gradient). Returns the per-student loss of the first and of the last batch."""
     students_t = torch.as_tensor(students, device=buffer.device)
     elite_mask = torch.as_tensor(teacher_is_elite, device=buffer.device).view(-1, 1, 1)
     n, obs_dim = len(students), buffer.obs.shape[1]
     losses = []
     for step in range(steps + 1):
         states = buffer.sample(n * batch_size)[0].view(n, batch_size, obs_dim)
-        noise = torch.randn(n, batch_size, rl_actor.action_scale.shape[0], device=buffer.device)
+        teacher_noise = torch.randn(n, batch_size, rl_actor.action_scale.shape[0], device=buffer.device)
+        student_noise = teacher_noise if noise == "shared" else torch.randn_like(teacher_noise)
         with torch.no_grad():
-            flat_states, flat_noise = states.view(1, -1, obs_dim), noise.view(1, n * batch_size, -1)
-            rl_actions = rl_actor.sample(flat_states, flat_noise)[0].view_as(noise)
-            elite_actions = population.sample(flat_states, flat_noise, members=[elite])[0].view_as(noise)
+            flat_states, flat_noise = states.view(1, -1, obs_dim), teacher_noise.view(1, n * batch_size, -1)
+            rl_actions = rl_actor.sample(flat_states, flat_noise)[0].view_as(teacher_noise)
+            elite_actions = population.sample(flat_states, flat_noise, members=[elite])[0].view_as(teacher_noise)
             teacher_actions = torch.where(elite_mask, elite_actions, rl_actions)
-        student_actions = population.sample(states, noise, members=students_t)[0]
+        student_actions = population.sample(states, student_noise, members=students_t)[0]
         loss = 0.5 * (student_actions - teacher_actions).pow(2).mean((1, 2))
         population.zero_grad(set_to_none=False)
         loss.sum().backward()
@@ -620,13 +626,15 @@ def mutate(population: Actor, students, mutation: str, scale: float) -> torch.Te
 
 
 # ---------------------------------------------------------------- rollouts, evaluation, diagnostics
-def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, on_step=None):
+def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, buffer=None, on_step=None):
     """Step all `envs` side by side until each has finished `episodes_per_env` episodes or `frame_budget` frames are
     spent, so that one batched forward picks every env's action: `policy(obs [n_envs, obs_dim]) -> actions`.
-    `on_step(env_ids, obs, next_obs, actions, rewards, terminated)` sees every joint step of the active envs.
+    Every joint step of the active envs goes into `buffer` when given (Alg. 1 l.7-11; a time-limit end is stored as
+    not terminal) and to `on_step(env_ids, obs, next_obs, actions, rewards, terminated)`.
     Returns each env's finished episodes' returns (an env that the budget stopped before it finished any episode
-    gets its partial return) and the frames played."""
+    gets its partial return), the frames played, and each env's buffer rows."""
     n = len(envs)
+    rows = [[] for _ in range(n)]
     obs = np.stack([env.reset()[0] for env in envs]).astype(np.float32)
     todo = np.full(n, episodes_per_env)
     running, returns, frames = np.zeros(n), [[] for _ in range(n)], 0
@@ -644,6 +652,10 @@ def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, on_step=N
             done[i] = terminated[i] or truncated
         frames += active.size
         running[active] += rewards[active]
+        if buffer is not None:
+            added = buffer.add(obs[active], next_obs[active], actions[active], rewards[active], terminated[active])
+            for i, row in zip(active, added):
+                rows[i].append(row)
         if on_step is not None:
             on_step(active, obs[active], next_obs[active], actions[active], rewards[active], terminated[active])
         for i in active[done[active]]:
@@ -655,18 +667,24 @@ def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, on_step=N
     for i in range(n):
         if not returns[i]:
             returns[i].append(running[i])
-    return returns, frames
+    return returns, frames, rows
 
 
-def actor_policy(actor: Actor, device, deterministic: bool, members=None, one_member_per_env: bool = False):
-    """Wrap an Actor as a `play_episodes` policy: env i is played by member i, or all envs by one actor."""
+def actor_policy(actor: Actor, device, deterministic: bool, members=None, one_member_per_env: bool = False,
+                 generator: Optional[torch.Generator] = None):
+    """Wrap an Actor as a `play_episodes` policy: env i is played by member i, or all envs by one actor. Sampled
+    actions draw their noise from `generator` when one is given (diagnostics), else from torch's global state."""
 
     @torch.no_grad()
     def policy(obs):
         obs = torch.as_tensor(obs, device=device)
         obs = obs[:, None] if one_member_per_env else obs[None]
-        action, _, mean_action = actor.sample(obs, members=members)
-        chosen = mean_action if deterministic else action
+        if deterministic:
+            chosen = actor.deterministic_action(obs, members)
+        else:
+            noise = None if generator is None else torch.randn(
+                *obs.shape[:-1], actor.action_scale.shape[0], generator=generator, device=device)
+            chosen = actor.sample(obs, noise, members)[0]
         return (chosen[:, 0] if one_member_per_env else chosen[0]).cpu().numpy()
 
     return policy
@@ -674,25 +692,30 @@ def actor_policy(actor: Actor, device, deterministic: bool, members=None, one_me
 
 def evaluate(actor: Actor, envs, device, members=None) -> float:
     """Mean return of deterministic episodes, one per evaluation env, played side by side."""
-    returns, _ = play_episodes(envs, actor_policy(actor, device, deterministic=True, members=members))
+    returns, _, _ = play_episodes(envs, actor_policy(actor, device, deterministic=True, members=members))
     return float(np.mean([r[0] for r in returns]))
 
 
 @torch.no_grad()
-def q_bias(actor: Actor, critic: EnsembleCritic, env, gamma: float, device):
+def q_bias(actor: Actor, critic: EnsembleCritic, env, gamma: float, device, generator=None):
     """Paper Fig. 2 and 4: mean_k Q_k(s, a) minus the discounted Monte-Carlo return of the current (stochastic)
     policy from each visited (s, a) of one episode. States closer to a time-limit cut than the horizon where
-    gamma^h < 0.01 are left out, since their return is truncated. Returns (bias, bias / |mean return|) or None."""
+    gamma^h < 0.01 are left out, since their return is truncated (gamma = 1: every state of a cut episode; gamma = 0:
+    none). The policy's noise comes from `generator`. Returns (bias, bias / |mean return|) or None."""
     visited = []
     on_step = lambda ids, obs, next_obs, actions, rewards, terminated: visited.append((obs[0], actions[0], rewards[0],
                                                                                        terminated[0]))
-    play_episodes([env], actor_policy(actor, device, deterministic=False), on_step=on_step)
+    play_episodes([env], actor_policy(actor, device, deterministic=False, generator=generator), on_step=on_step)
     rewards = np.array([v[2] for v in visited])
     returns, g = np.zeros(len(rewards)), 0.0
     for t in reversed(range(len(rewards))):
         g = rewards[t] + gamma * g
         returns[t] = g
-    horizon = len(rewards) if visited[-1][3] else len(rewards) - math.ceil(math.log(0.01) / math.log(gamma))
+    if visited[-1][3] or gamma == 0.0:
+        cut = 0
+    else:
+        cut = len(rewards) if gamma >= 1.0 else math.ceil(math.log(0.01) / math.log(gamma))
+    horizon = len(rewards) - cut
     if horizon <= 0:
         return None
     obs = torch.as_tensor(np.stack([v[0] for v in visited[:horizon]]), device=device)
@@ -744,12 +767,91 @@ def evaluate_checkpoint(args: Args) -> dict:
     return result
 
 
+# ---------------------------------------------------------------- one generation of the population
+@dataclass
+class Generation:
+    """What one generation did, for logging and for the tests of its wiring."""
+    frames: int
+    returns: list
+    fitness: np.ndarray
+    q_fitness: bool
+    elites: list
+    survivors: list
+    replaced: list
+    sources: list
+    students: list
+    teacher_is_elite: np.ndarray
+    distill_loss_first: Optional[torch.Tensor]
+    distill_loss_last: Optional[torch.Tensor]
+    mutation_size: torch.Tensor
+
+
+def run_generation(args: Args, population: Actor, sac: EnsembleSAC, buffer: ReplayBuffer,
+                   distill_optimizer: PerMemberAdam, pop_envs, rng: np.random.Generator, frame_budget: int,
+                   device) -> Generation:
+    """Steps (a)-(d) of one generation; the caller counts its frames and pays them in SAC updates (step (f))."""
+    # (a) every member plays its episodes with sampled actions; their frames go into the shared buffer (l.7-11)
+    member_policy = actor_policy(population, device, deterministic=False, one_member_per_env=True)
+    returns, frames, rows = play_episodes(pop_envs, member_policy, args.episodes_per_member, frame_budget, buffer)
+    # (b) fitness: mean return, plus (with probability q_fitness_prob) the mean ensemble Q of the member's (s, a),
+    # the paper's "both evaluation methods simultaneously" (Alg. 1 l.23)
+    fitness = np.array([np.mean(r) for r in returns])
+    q_fitness = bool(rng.random() < args.q_fitness_prob)
+    if q_fitness:
+        with torch.no_grad():
+            for member, member_rows in enumerate(rows):
+                if member_rows:
+                    idx = torch.stack(member_rows)
+                    fitness[member] += float(sac.critic(buffer.obs[idx], buffer.actions[idx]).mean())
+    # (c) rank, keep the elites, tournament selection, refill with copies of elite and RL actor (l.24-25)
+    elites, survivors, replaced = select_next_generation(fitness, args.num_elites, args.tournament_size, rng)
+    sources = refill_population(population, sac.actor, elites, replaced, distill_optimizer)
+    # (d) distillation mutation of every member except the elites (l.26): teacher = elite w.p. teacher_elite_prob
+    students = survivors + replaced
+    teacher_is_elite = rng.random(len(students)) < args.teacher_elite_prob
+    first_loss = last_loss = None
+    if args.mutation != "gaussian":
+        first_loss, last_loss = distill(population, students, teacher_is_elite, elites[0], sac.actor, buffer,
+                                        distill_optimizer, args.distill_steps, args.distill_batch_size,
+                                        args.distill_noise)
+    mutation_size = mutate(population, students, args.mutation, args.mutation_scale)
+    return Generation(frames, returns, fitness, q_fitness, elites, survivors, replaced, sources, students,
+                      teacher_is_elite, first_loss, last_loss, mutation_size)
+
+
+def log_generation(writer: SummaryWriter, gen: Generation, generation: int, global_step: int) -> None:
+    scalars = {"ea/fitness_max": gen.fitness.max(), "ea/fitness_mean": gen.fitness.mean(),
+               "ea/return_max": max(np.mean(r) for r in gen.returns), "ea/q_fitness": gen.q_fitness,
+               "ea/mutation_size": gen.mutation_size.mean(), "ea/mutation_size_min": gen.mutation_size.min(),
+               "ea/generation": generation}
+    if gen.distill_loss_last is not None:
+        scalars.update({"ea/distill_loss": gen.distill_loss_last.mean(), "ea/teacher_is_rl": np.mean(~gen.teacher_is_elite),
+                        "ea/distill_loss_before": gen.distill_loss_first.mean()})
+    for key, value in scalars.items():
+        writer.add_scalar(key, float(value), global_step)
+
+
+def unique_run_name(log_dir: str, base: str) -> str:
+    """`base`, or `base-1`, `base-2`, ... : the first that no other run (of this or another process) has taken."""
+    for k in range(10_000):
+        name = base if k == 0 else f"{base}-{k}"
+        try:
+            os.makedirs(os.path.join(log_dir, name))
+            return name
+        except FileExistsError:
+            continue
+    fail(f"cannot find a free run name {base}-N under --log-dir {log_dir}")
+
+
 # ---------------------------------------------------------------- training loop
 def main(args: Args) -> dict:
     validate_args(args)
     if args.evaluate_checkpoint:
         return evaluate_checkpoint(args)
-    run_name = f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    if args.learning_starts >= args.total_timesteps:
+        print(f"note: --learning-starts {args.learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
+              f"plays random actions only and learns nothing", flush=True)
+    run_name = unique_run_name(args.log_dir, f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}")
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
@@ -760,6 +862,7 @@ def main(args: Args) -> dict:
     keep_freed_memory_in_the_heap()
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     rng = np.random.default_rng(args.seed)  # the EA's and the random phase's draws
+    bias_generator = torch.Generator(device=device).manual_seed(args.seed + 20_000)  # diagnostics: not training's
 
     env = make_env(args.env_id, args.seed)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
@@ -779,125 +882,85 @@ def main(args: Args) -> dict:
         population = Actor(args.pop_size, obs_dim, act_dim, args.actor_hidden, low, high, args.actor_log_std)
         population.to(device)
         distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
+    rl_policy = actor_policy(sac.actor, device, deterministic=False)
 
     global_step, rl_frames, pop_frames_total, generation = 0, 0, 0, 0
-    next_eval = args.eval_freq or math.inf
-    next_bias = args.bias_eval_freq or math.inf
-    next_print = args.print_freq or math.inf
+    next_eval, next_bias, next_print = args.eval_freq or math.inf, args.bias_eval_freq or math.inf, args.print_freq or math.inf
     start_time, learning_start_time, learning_start_step = time.time(), None, None
-    last_print = [0, start_time]  # frame and time of the last progress line
-    eval_history, last_eval = [], float("nan")
-    episode_return, episode_length = 0.0, 0
+    eval_history, last_eval, last_print = [], float("nan"), (0, start_time)
 
-    def run_evaluation():
-        nonlocal last_eval
-        rl_return = evaluate(sac.actor, eval_envs, device)
-        writer.add_scalar("eval/rl_return", rl_return, global_step)
-        best = rl_return
-        record = {"frames": global_step, "rl_return": rl_return}
-        if elite is not None:
-            elite_return = evaluate(population, eval_envs, device, members=[elite])
-            writer.add_scalar("eval/elite_return", elite_return, global_step)
-            writer.add_scalar("eval/elite_beats_rl", float(elite_return > rl_return), global_step)
-            best = max(best, elite_return)
-            record["elite_return"] = elite_return
-        writer.add_scalar("eval/return", best, global_step)  # the max, as ERL-Re2 reports
-        record["return"] = last_eval = best
-        eval_history.append(record)
-
-    def count_frames(n):
-        """Every env frame passes here: the budget, evaluations, diagnostics and progress are all counted in it."""
-        nonlocal global_step, next_eval, next_bias, next_print, learning_start_time, learning_start_step
-        global_step += n
+    def evaluate_and_report(final: bool = False) -> None:
+        """Evaluation, Q bias and the progress line, whichever is due at `global_step` (all of them at the end)."""
+        nonlocal next_eval, next_bias, next_print, learning_start_time, learning_start_step, last_eval, last_print
         if learning_start_time is None and global_step >= args.learning_starts:
             learning_start_time, learning_start_step = time.time(), global_step
-        if global_step >= next_eval:
-            run_evaluation()
-            next_eval += args.eval_freq
+        if global_step >= next_eval or (final and (not eval_history or eval_history[-1]["frames"] != global_step)):
+            record = {"frames": global_step, "rl_return": evaluate(sac.actor, eval_envs, device)}
+            if elite is not None:
+                record["elite_return"] = evaluate(population, eval_envs, device, members=[elite])
+                writer.add_scalar("eval/elite_return", record["elite_return"], global_step)
+                writer.add_scalar("eval/elite_beats_rl", float(record["elite_return"] > record["rl_return"]),
+                                  global_step)
+            record["return"] = last_eval = max(record["rl_return"], record.get("elite_return", -math.inf))
+            writer.add_scalar("eval/rl_return", record["rl_return"], global_step)
+            writer.add_scalar("eval/return", record["return"], global_step)  # the max, as ERL-Re2 reports
+            eval_history.append(record)
+            while next_eval <= global_step:
+                next_eval += args.eval_freq
         if global_step >= next_bias and buffer.size >= args.learning_starts:
-            bias = q_bias(sac.actor, sac.critic, bias_env, args.gamma, device)
+            bias = q_bias(sac.actor, sac.critic, bias_env, args.gamma, device, bias_generator)
             if bias is not None:
                 writer.add_scalar("q/bias", bias[0], global_step)
                 writer.add_scalar("q/normalized_bias", bias[1], global_step)
-            next_bias += args.bias_eval_freq
-        if global_step >= next_print:  # frames/s and ETA from the last print on: the random phase is much faster
-            now = time.time()
-            fps = (global_step - last_print[0]) / max(now - last_print[1], 1e-9)
-            eta = (args.total_timesteps - global_step) / max(fps, 1e-9)
+            while next_bias <= global_step:
+                next_bias += args.bias_eval_freq
+        if global_step >= next_print:  # ETA from the learning phase's speed: the random phase is much faster
+            if learning_start_time is None or global_step == learning_start_step:
+                eta = "after the random phase"
+            else:
+                seconds = (args.total_timesteps - global_step) * (time.time() - learning_start_time) / (
+                    global_step - learning_start_step)
+                eta = f"{int(seconds // 3600)}h{int(seconds % 3600 // 60):02d}m{int(seconds % 60):02d}s"
+            fps = (global_step - last_print[0]) / max(time.time() - last_print[1], 1e-9)  # since the previous line
+            last_print = (global_step, time.time())
             print(f"frames {global_step}/{args.total_timesteps} | {fps:.0f} frames/s | last eval {last_eval:.1f} | "
-                  f"ETA {int(eta // 3600)}h{int(eta % 3600 // 60):02d}m{int(eta % 60):02d}s", flush=True)
-            next_print += args.print_freq
-            last_print[:] = [global_step, now]
-
-    def store_rl_step(ids, obs, next_obs, actions, rewards, terminated):
-        """Alg. 1 l.7-11 for the RL actor, then one SAC update per frame once learning has started."""
-        nonlocal rl_frames, episode_return, episode_length
-        buffer.add(obs, next_obs, actions, rewards, terminated)
-        rl_frames += 1
-        episode_return, episode_length = episode_return + float(rewards[0]), episode_length + 1
-        count_frames(1)
-        if global_step >= args.learning_starts:
-            sac.update(args.batch_size)
-
-    rl_policy = actor_policy(sac.actor, device, deterministic=False)
-    random_policy = lambda obs: rng.uniform(low, high, size=(len(obs), act_dim)).astype(np.float32)
+                  f"ETA {eta}", flush=True)
+            while next_print <= global_step:
+                next_print += args.print_freq
 
     while global_step < args.total_timesteps:
+        # ---- (a)-(d) one generation of the population, once the random phase is over
         pop_frames = 0
         if population is not None and global_step >= args.learning_starts:
-            # (a) every member plays its episodes; their frames go into the shared buffer (Alg. 1 l.7-11)
-            member_rows = [[] for _ in range(args.pop_size)]
+            gen = run_generation(args, population, sac, buffer, distill_optimizer, pop_envs, rng,
+                                 args.total_timesteps - global_step, device)
+            elite, pop_frames, generation = gen.elites[0], gen.frames, generation + 1
+            global_step, pop_frames_total = global_step + gen.frames, pop_frames_total + gen.frames
+            log_generation(writer, gen, generation, global_step)
+            evaluate_and_report()
 
-            def store_population_step(ids, obs, next_obs, actions, rewards, terminated):
-                rows = buffer.add(obs, next_obs, actions, rewards, terminated)
-                for member, row in zip(ids, rows):
-                    member_rows[member].append(row)
-                count_frames(len(ids))
-
-            returns, pop_frames = play_episodes(
-                pop_envs, actor_policy(population, device, deterministic=False, one_member_per_env=True),
-                args.episodes_per_member, args.total_timesteps - global_step, store_population_step)
-            pop_frames_total += pop_frames
-            # (b) fitness: mean return, plus (with probability q_fitness_prob) the mean ensemble Q of the members'
-            # (s, a), the paper's "both evaluation methods simultaneously" (Alg. 1 l.23)
-            fitness = np.array([np.mean(r) for r in returns])
-            q_fitness = rng.random() < args.q_fitness_prob
-            if q_fitness:
-                with torch.no_grad():
-                    for member, rows in enumerate(member_rows):
-                        if rows:
-                            rows = torch.stack(rows)
-                            fitness[member] += float(sac.critic(buffer.obs[rows], buffer.actions[rows]).mean())
-            # (c) rank, keep the elite, select survivors, refill with copies of elite and RL actor (l.24-25)
-            elites, survivors, replaced = select_next_generation(fitness, args.num_elites, args.tournament_size, rng)
-            elite = elites[0]
-            refill_population(population, sac.actor, elites, replaced, distill_optimizer)
-            # (d) distillation mutation of every member except the kept elites (l.26)
-            students = survivors + replaced
-            teacher_is_elite = rng.random(len(students)) < args.teacher_elite_prob
-            if args.mutation != "gaussian":
-                first_loss, last_loss = distill(population, students, teacher_is_elite, elite, sac.actor, buffer,
-                                                distill_optimizer, args.distill_steps, args.distill_batch_size)
-                writer.add_scalar("ea/distill_loss", float(last_loss.mean()), global_step)
-                writer.add_scalar("ea/distill_loss_before", float(first_loss.mean()), global_step)
-                writer.add_scalar("ea/teacher_is_rl", float(np.mean(~teacher_is_elite)), global_step)
-            mutation_size = mutate(population, students, args.mutation, args.mutation_scale)
-            generation += 1
-            writer.add_scalar("ea/mutation_size", float(mutation_size.mean()), global_step)
-            writer.add_scalar("ea/fitness_max", float(fitness.max()), global_step)
-            writer.add_scalar("ea/fitness_mean", float(fitness.mean()), global_step)
-            writer.add_scalar("ea/return_max", float(max(np.mean(r) for r in returns)), global_step)
-            writer.add_scalar("ea/q_fitness", float(q_fitness), global_step)
-            writer.add_scalar("ea/generation", generation, global_step)
-
-        # (e) the RL actor plays one episode, one SAC update (batch `batch_size`) per frame (Alg. 1 l.12-22)
-        episode_return, episode_length = 0.0, 0
-        play_episodes([env], lambda obs: (random_policy if global_step < args.learning_starts else rl_policy)(obs),
-                      frame_budget=args.total_timesteps - global_step, on_step=store_rl_step)
+        # ---- (e) the RL actor plays one episode, one SAC update (batch `batch_size`) per frame (Alg. 1 l.7-22)
+        obs = env.reset()[0].astype(np.float32)
+        episode_return, episode_length, done = 0.0, 0, False
+        while not done and global_step < args.total_timesteps:
+            if global_step < args.learning_starts:  # uniform random actions before learning starts
+                action = rng.uniform(low, high, size=(1, act_dim)).astype(np.float32)[0]
+            else:
+                action = rl_policy(obs[None])[0]
+            next_obs, reward, terminated, truncated, _ = env.step(action)
+            next_obs = next_obs.astype(np.float32)
+            buffer.add(obs[None], next_obs[None], action[None], [reward], [terminated])  # truncated is not terminal
+            global_step, rl_frames = global_step + 1, rl_frames + 1
+            episode_return, episode_length = episode_return + float(reward), episode_length + 1
+            evaluate_and_report()
+            if global_step >= args.learning_starts:
+                sac.update(args.batch_size)
+            obs, done = next_obs, terminated or truncated
         if episode_length:
             writer.add_scalar("charts/episodic_return", episode_return, global_step)
             writer.add_scalar("charts/episodic_length", episode_length, global_step)
-        # (f) as many more updates as the population played frames, with the dynamic batch size
+
+        # ---- (f) as many more updates as the population played frames, with the dynamic batch size
         batch = dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch \
             else args.batch_size
         for _ in range(pop_frames):
@@ -911,8 +974,7 @@ def main(args: Args) -> dict:
     learning_sps = None
     if learning_start_time is not None and global_step > learning_start_step:
         learning_sps = (global_step - learning_start_step) / (time.time() - learning_start_time)
-    if not eval_history or eval_history[-1]["frames"] != global_step:
-        run_evaluation()
+    evaluate_and_report(final=True)
     summary = {"frames": global_step, "rl_frames": rl_frames, "population_frames": pop_frames_total,
                "generations": generation, "updates": sac.num_updates, "learning_sps": learning_sps,
                "final_return": last_eval, "eval_history": eval_history, "run_name": run_name}
