@@ -850,7 +850,7 @@ def main(args: Args) -> dict:
         return evaluate_checkpoint(args)
     if args.learning_starts >= args.total_timesteps:
         print(f"note: --learning-starts {args.learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
-              f"plays random actions only and learns nothing", flush=True)
+              f"plays random actions only (one update at most, at its last frame)", flush=True)
     run_name = unique_run_name(args.log_dir, f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}")
     random.seed(args.seed)
     np.random.seed(args.seed)

@@ -127,10 +127,11 @@ def test_dynamic_batch_formula():
 
 
 # ---------------------------------------------------------------- networks
-def test_batched_ensemble_equals_k_independent_mlps():
+@pytest.mark.parametrize("norm, activation", [("layernorm", "leaky_relu"), ("none", "relu")])  # authors', CleanRL's
+def test_batched_ensemble_equals_k_independent_mlps(norm, activation):
     torch.manual_seed(0)
     k, obs_dim, act_dim, hidden = 3, 5, 2, 16
-    critic = erl.EnsembleCritic(k, obs_dim, act_dim, hidden, layers=2)
+    critic = erl.EnsembleCritic(k, obs_dim, act_dim, hidden, layers=2, norm=norm, activation=activation)
     with torch.no_grad():  # give the LayerNorms non-trivial affine parameters
         for p in list(critic.norm_weight) + list(critic.norm_bias):
             p.normal_()
@@ -141,11 +142,12 @@ def test_batched_ensemble_equals_k_independent_mlps():
         mlp = []
         for layer, w, b in zip(critic.hidden, critic.norm_weight, critic.norm_bias):
             linear = nn.Linear(layer.weight.shape[1], layer.weight.shape[2])
-            norm = nn.LayerNorm(layer.weight.shape[2])
+            layer_norm = nn.LayerNorm(layer.weight.shape[2])
             with torch.no_grad():
                 linear.weight.copy_(layer.weight[i].T), linear.bias.copy_(layer.bias[i, 0])
-                norm.weight.copy_(w[i, 0]), norm.bias.copy_(b[i, 0])
-            mlp += [linear, norm, nn.LeakyReLU()]
+                layer_norm.weight.copy_(w[i, 0]), layer_norm.bias.copy_(b[i, 0])
+            mlp += [linear] + ([layer_norm] if norm == "layernorm" else [])
+            mlp += [nn.LeakyReLU() if activation == "leaky_relu" else nn.ReLU()]
         out = nn.Linear(hidden, 1)
         with torch.no_grad():
             out.weight.copy_(critic.out.weight[i].T), out.bias.copy_(critic.out.bias[i, 0])
@@ -167,6 +169,22 @@ def test_actor_draws_noise_per_sample_and_corrects_the_log_prob_for_tanh():
     expected = (base.log_prob(u) - torch.log(2.0 * (1 - torch.tanh(u) ** 2))).sum(-1)
     assert torch.allclose(log_prob, expected, atol=1e-3)
     assert torch.allclose(mean_action, 2.0 * torch.tanh(mean))
+
+
+def test_tanh_log_std_lies_in_cleanrl_bounds_and_starts_at_its_midpoint():
+    torch.manual_seed(0)
+    actor = erl.Actor(1, 3, 2, 16, [-1, -1], [1, 1], log_std="tanh")
+    with torch.no_grad():
+        actor.log_std_head.weight.mul_(1000.0)  # push the pre-activations far out on both sides
+    log_std = actor(torch.randn(1, 200, 3))[1]
+    assert log_std.min() >= -5.0 and log_std.max() <= 2.0 and log_std.min() < -4.9 and log_std.max() > 1.9
+    with torch.no_grad():
+        actor.log_std_head.weight.zero_(), actor.log_std_head.bias.zero_()
+    assert torch.allclose(actor(torch.randn(1, 4, 3))[1], torch.tensor(-1.5))  # CleanRL: std 0.22 at zero
+    clamped = erl.Actor(1, 3, 2, 16, [-1, -1], [1, 1])
+    with torch.no_grad():
+        clamped.log_std_head.weight.zero_(), clamped.log_std_head.bias.zero_()
+    assert torch.allclose(clamped(torch.randn(1, 4, 3))[1], torch.tensor(0.0))  # authors': std 1 at zero
 
 
 def test_population_forward_is_each_member_alone():
@@ -196,22 +214,29 @@ def member_params(actor, m):
 
 
 def distance(population, m, teacher, teacher_member, states, noise):
+    """Mean squared distance of the two policies' actions under the same noise (deterministic when noise is 0)."""
     with torch.no_grad():
         a = population.sample(states, noise, members=[m])[0]
         b = teacher.sample(states, noise, members=[teacher_member])[0]
     return (a - b).pow(2).mean().item()
 
 
-def test_distillation_lowers_the_student_teacher_distance_and_leaves_the_elite_alone():
+@pytest.mark.parametrize("noise", ["independent", "shared"])
+def test_distillation_lowers_the_student_teacher_distance_and_leaves_the_elite_alone(noise):
+    """Shared noise matches the whole action distribution; independent noise (the authors') matches the mean
+    actions and shrinks the student's spread, since the spread of both samples is part of its loss."""
     population, rl_actor, buffer = make_population()
     optimizer = erl.PerMemberAdam(population.parameters(), lr=1e-3)
-    states, noise = torch.randn(1, 256, 3), torch.randn(1, 256, 2)
+    states, noise_z = torch.randn(1, 256, 3), torch.randn(1, 256, 2)
+    noise_z = noise_z if noise == "shared" else torch.zeros_like(noise_z)
     students, teacher_is_elite, elite = [1, 2, 3], np.array([False, True, False]), 0
-    before = [distance(population, 1, rl_actor, 0, states, noise), distance(population, 2, population, 0, states, noise)]
+    before = [distance(population, 1, rl_actor, 0, states, noise_z),
+              distance(population, 2, population, 0, states, noise_z)]
     elite_before = member_params(population, elite)
     first, last = erl.distill(population, students, teacher_is_elite, elite, rl_actor, buffer, optimizer,
-                              steps=60, batch_size=64)
-    after = [distance(population, 1, rl_actor, 0, states, noise), distance(population, 2, population, 0, states, noise)]
+                              steps=60, batch_size=64, noise=noise)
+    after = [distance(population, 1, rl_actor, 0, states, noise_z),
+             distance(population, 2, population, 0, states, noise_z)]
     assert after[0] < 0.5 * before[0] and after[1] < 0.5 * before[1]
     assert (last < first).all()
     assert all(torch.equal(a, b) for a, b in zip(elite_before, member_params(population, elite)))
@@ -337,11 +362,11 @@ def test_play_episodes_steps_envs_side_by_side_and_respects_the_budget():
     envs = [ConstantRewardEnv(terminate_at=3), ConstantRewardEnv(terminate_at=5)]
     seen = []
     policy = lambda obs: np.zeros((len(obs), 2))
-    returns, frames = erl.play_episodes(envs, policy, episodes_per_env=2,
-                                        on_step=lambda ids, *rest: seen.append(list(ids)))
+    returns, frames, _ = erl.play_episodes(envs, policy, episodes_per_env=2,
+                                           on_step=lambda ids, *rest: seen.append(list(ids)))
     assert returns == [[3.0, 3.0], [5.0, 5.0]] and frames == 16
     assert seen[:3] == [[0, 1]] * 3 and seen[-1] == [1]  # env 0 finishes its two episodes first
-    returns, frames = erl.play_episodes(envs, policy, episodes_per_env=2, frame_budget=7)
+    returns, frames, _ = erl.play_episodes(envs, policy, episodes_per_env=2, frame_budget=7)
     # 3 joint steps, then 1 frame left for env 0; env 1 finished nothing and counts with its partial return
     assert frames == 7 and returns == [[3.0], [3.0]]
 
@@ -367,6 +392,184 @@ def test_q_bias_against_hand_computed_monte_carlo_returns():
     assert bias == pytest.approx(-np.mean(kept))
     # too short to keep any state
     assert erl.q_bias(actor, constant_critic(0.0), ConstantRewardEnv(truncate_at=5), gamma, "cpu") is None
+    # gamma = 1: a cut episode's returns are all truncated; a terminated one counts (returns 3, 2, 1)
+    assert erl.q_bias(actor, constant_critic(0.0), ConstantRewardEnv(truncate_at=5), 1.0, "cpu") is None
+    bias, _ = erl.q_bias(actor, constant_critic(5.0), ConstantRewardEnv(terminate_at=3), 1.0, "cpu")
+    assert bias == pytest.approx(5.0 - 2.0)
+    # gamma = 0: the return is the reward, even at a cut, so every state counts
+    bias, _ = erl.q_bias(actor, constant_critic(5.0), ConstantRewardEnv(truncate_at=4), 0.0, "cpu")
+    assert bias == pytest.approx(4.0)
+
+
+# ---------------------------------------------------------------- one generation's wiring (run_generation)
+def generation_setup(pop_size=5, seed=0, **overrides):
+    """Real learner, population, buffer and envs, tiny: the envs end after 5, 6, ... steps (distinct returns)."""
+    base = dict(pop_size=pop_size, num_q=3, critic_hidden=16, critic_layers=1, actor_hidden=16, distill_steps=3,
+                distill_batch_size=16, seed=seed)
+    args = erl.Args(**{**base, **overrides})
+    torch.manual_seed(seed)
+    buffer = erl.ReplayBuffer(5000, 3, 2, args.var_history, torch.device("cpu"))
+    buffer.add(np.random.randn(300, 3), np.random.randn(300, 3), np.random.uniform(-1, 1, (300, 2)), np.ones(300),
+               np.zeros(300))
+    sac = erl.EnsembleSAC(3, 2, -np.ones(2), np.ones(2), args, buffer, torch.device("cpu"))
+    population = erl.Actor(pop_size, 3, 2, 16, [-1, -1], [1, 1])
+    optimizer = erl.PerMemberAdam(population.parameters(), args.distill_lr)
+    envs = [ConstantRewardEnv(terminate_at=5 + i) for i in range(pop_size)]
+    return args, sac, population, optimizer, envs, buffer, np.random.default_rng(seed)
+
+
+def generation(args, sac, population, optimizer, envs, buffer, rng):
+    return erl.run_generation(args, population, sac, buffer, optimizer, envs, rng, 10_000, torch.device("cpu"))
+
+
+def test_a_generation_leaves_the_elite_alone_and_teaches_and_moves_every_other_member():
+    for seed in range(6):
+        setup = generation_setup(seed=seed)
+        population = setup[2]
+        before = [member_params(population, m) for m in range(5)]
+        gen = generation(*setup)
+        elite = gen.elites[0]
+        assert elite == int(np.argmax(gen.fitness))
+        assert sorted(gen.students) == sorted(set(range(5)) - set(gen.elites))  # exactly all members but the elite
+        assert all(torch.equal(a, b) for a, b in zip(before[elite], member_params(population, elite)))
+        assert gen.mutation_size.shape == (4,) and (gen.mutation_size > 0).all()  # every student moved
+        for m in gen.students:
+            assert not all(torch.equal(a, b) for a, b in zip(before[m], member_params(population, m)))
+
+
+def test_shared_distillation_noise_leaves_a_copy_of_its_own_teacher_unmutated():
+    """Why the default is independent noise: a fresh copy of the RL actor taught by the RL actor gets g = 0."""
+    sizes = {"independent": [], "shared": []}
+    for noise in sizes:
+        for seed in range(4):
+            gen = generation(*generation_setup(seed=seed, distill_noise=noise, teacher_elite_prob=0.0))
+            rl_copies = [gen.students.index(m) for m, src in zip(gen.replaced, gen.sources) if src == "rl"]
+            sizes[noise] += gen.mutation_size[rl_copies].tolist()
+    assert sizes["shared"] and min(sizes["shared"]) == 0.0
+    assert sizes["independent"] and min(sizes["independent"]) > 0.0
+
+
+def test_the_teacher_is_the_elite_with_probability_teacher_elite_prob():
+    fractions = []
+    for seed in range(30):
+        gen = generation(*generation_setup(seed=seed, teacher_elite_prob=0.2, mutation="none", distill_steps=0))
+        fractions += gen.teacher_is_elite.tolist()
+    assert 0.1 < np.mean(fractions) < 0.3  # 120 draws: its complement (0.8) is far outside
+    # and distillation follows that choice: members act near -0.76, the RL actor near +0.76
+    means = {}
+    for prob in (0.0, 1.0):
+        setup = generation_setup(seed=1, teacher_elite_prob=prob, mutation="none", distill_steps=40,
+                                 distill_lr=1e-2)
+        sac, population = setup[1], setup[2]
+        with torch.no_grad():
+            population.mean_head.weight.zero_(), population.mean_head.bias.fill_(-1.0)
+            sac.actor.mean_head.weight.zero_(), sac.actor.mean_head.bias.fill_(1.0)
+        gen = generation(*setup)
+        obs = torch.randn(1, 256, 3).expand(5, -1, -1)
+        means[prob] = population.deterministic_action(obs)[gen.students].mean().item()
+    assert means[0.0] > means[1.0] + 0.3  # taught by the RL actor: up; taught by the elite: down
+
+
+def test_q_augmented_fitness_happens_with_probability_q_fitness_prob():
+    drawn = []
+    for prob in (1.0, 0.0, 0.3):
+        for seed in range(30 if prob == 0.3 else 3):
+            setup = generation_setup(seed=seed, q_fitness_prob=prob, mutation="none", distill_steps=0)
+            with torch.no_grad():  # every critic says Q = 100 everywhere
+                setup[1].critic.out.weight.zero_(), setup[1].critic.out.bias.fill_(100.0)
+            gen = generation(*setup)
+            returns = np.array([np.mean(r) for r in gen.returns])
+            assert np.allclose(gen.fitness - returns, 100.0 if gen.q_fitness else 0.0)
+            if prob != 0.3:
+                assert gen.q_fitness == (prob == 1.0)
+            else:
+                drawn.append(gen.q_fitness)
+    assert 0.1 < np.mean(drawn) < 0.55  # 30 draws at 0.3; the complement (0.7) is outside
+
+
+def test_the_tournament_runs_over_the_whole_ranking_as_erl_and_pderl():
+    """ERL's and PDERL's selection_tournament draw from every ranked member, the elite included: a tournament the
+    elite wins picks no survivor among the others (ours keeps the elite anyway)."""
+    class AlwaysTheBest:  # every tournament draws rank 0 only
+        def integers(self, high, size):
+            return np.zeros(size, dtype=int)
+    elites, survivors, replaced = erl.select_next_generation(np.array([1.0, 5.0, 2.0, 3.0]), 1, 3, AlwaysTheBest())
+    assert elites == [1] and survivors == [] and sorted(replaced) == [0, 2, 3]
+
+
+def test_members_store_a_time_limit_end_as_not_terminal_and_a_real_end_as_terminal():
+    setup = list(generation_setup(pop_size=3))
+    setup[4] = [ConstantRewardEnv(truncate_at=4), ConstantRewardEnv(terminate_at=4), ConstantRewardEnv(truncate_at=6)]
+    buffer = setup[5]
+    start = buffer.size
+    gen = generation(*setup)
+    assert gen.frames == 14 and buffer.size == start + 14
+    assert buffer.terminated[start:buffer.size].sum().item() == 1.0  # only the terminated episode's last step
+
+
+# ---------------------------------------------------------------- the SAC learner's schedule
+def sac_setup(**overrides):
+    torch.manual_seed(0)
+    args = erl.Args(**{**dict(num_q=2, critic_hidden=16, critic_layers=1, actor_hidden=16, batch_size=8), **overrides})
+    buffer = erl.ReplayBuffer(100, 3, 2, args.var_history, torch.device("cpu"))
+    buffer.add(np.random.randn(50, 3), np.random.randn(50, 3), np.random.uniform(-1, 1, (50, 2)), np.ones(50),
+               np.zeros(50))
+    return erl.EnsembleSAC(3, 2, -np.ones(2), np.ones(2), args, buffer, torch.device("cpu"))
+
+
+def test_next_actions_and_log_probs_come_from_the_target_actor_and_it_is_soft_updated():
+    for which in ("target", "online"):
+        sac = sac_setup(next_action_actor=which)
+        with torch.no_grad():  # make the two actors differ
+            sac.actor.fc1.weight.add_(1.0)
+        next_obs = torch.randn(6, 3)
+        torch.manual_seed(7)
+        q_next, log_prob = sac.target_values(next_obs)
+        torch.manual_seed(7)
+        actor = sac.actor_target if which == "target" else sac.actor
+        actions, expected_log_prob, _ = actor.sample(next_obs[None])
+        assert torch.allclose(q_next, sac.critic_target(next_obs, actions[0]))
+        assert torch.allclose(log_prob, expected_log_prob[0])
+    sac = sac_setup(tau=0.1)
+    target_before = [p.detach().clone() for p in sac.actor_target.parameters()]
+    critic_target_before = [p.detach().clone() for p in sac.critic_target.parameters()]
+    sac.update(8)  # update 0: critic, actor, temperature, then the targets
+    for old, new, online in zip(target_before, sac.actor_target.parameters(), sac.actor.parameters()):
+        assert torch.allclose(new, old + 0.1 * (online - old), atol=1e-6)
+    assert not all(torch.equal(a, b) for a, b in zip(target_before, sac.actor_target.parameters()))
+    for old, new, online in zip(critic_target_before, sac.critic_target.parameters(), sac.critic.parameters()):
+        assert torch.allclose(new, old + 0.1 * (online - old), atol=1e-6)
+
+
+def adam_steps(optimizer):
+    return int(next(iter(optimizer.state.values()))["step"]) if optimizer.state else 0
+
+
+@pytest.mark.parametrize("compensate, target_frequency, actor_steps, target_moves", [
+    (False, 0, 2, [True, False, True, False]),  # authors: actor, alpha and targets every 2nd update
+    (True, 1, 4, [True, True, True, True]),  # CleanRL: 2 actor/alpha steps every 2nd update, targets every update
+])
+def test_policy_delay_compensation_and_target_frequency(compensate, target_frequency, actor_steps, target_moves):
+    sac = sac_setup(policy_frequency=2, policy_delay_compensation=compensate, target_frequency=target_frequency)
+    moves = []
+    for _ in range(4):
+        before = sac.critic_target.out.bias.detach().clone()
+        sac.update(8)
+        moves.append(not torch.equal(before, sac.critic_target.out.bias))
+    assert adam_steps(sac.actor_optimizer) == actor_steps and adam_steps(sac.alpha_optimizer) == actor_steps
+    assert adam_steps(sac.critic_optimizer) == 4 and moves == target_moves
+
+
+def test_the_actor_maximises_the_mean_of_the_critics_or_their_min():
+    losses = {}
+    for actor_q in ("mean", "min"):
+        sac = sac_setup(actor_q=actor_q)
+        with torch.no_grad():  # critic 0 says 1, critic 1 says 5, everywhere
+            sac.critic.out.weight.zero_(), sac.critic.out.bias.copy_(torch.tensor([1.0, 5.0]).view(2, 1, 1))
+        torch.manual_seed(3)
+        loss, log_prob = sac.actor_loss(torch.randn(8, 3), torch.tensor(0.5))
+        losses[actor_q] = loss.item() - 0.5 * log_prob.mean().item()
+    assert losses["mean"] == pytest.approx(-3.0, abs=1e-5) and losses["min"] == pytest.approx(-1.0, abs=1e-5)
 
 
 # ---------------------------------------------------------------- the script end to end (tiny budgets)
@@ -395,8 +598,9 @@ def test_frames_count_every_actor_and_the_budget_is_exact(erltd_run):
 
 def test_evaluation_reports_rl_actor_elite_and_their_max(erltd_run):
     history = erltd_run["eval_history"]
-    # evaluations fall on the first frame at or past each multiple of --eval-freq (the population steps 3 at once)
-    assert 600 <= history[0]["frames"] < 603 and history[-1]["frames"] == 1200 and len(history) == 2
+    # evaluations fall on the first loop boundary (an RL frame, or the end of a generation) at or past each multiple
+    # of --eval-freq, and once at the end
+    assert 600 <= history[0]["frames"] < 1200 and history[-1]["frames"] == 1200 and len(history) == 2
     for h in history:
         assert h["return"] == max(h["rl_return"], h["elite_return"])
 
@@ -410,8 +614,9 @@ def test_tensorboard_has_every_required_scalar(erltd_run):
     required = {"eval/return", "eval/rl_return", "eval/elite_return", "charts/episodic_return", "charts/SPS",
                 "losses/qf_loss", "losses/actor_loss", "losses/alpha", "q/sigma_mean", "q/truncation_fraction",
                 "q/penalty_mean", "q/bias", "q/normalized_bias", "ea/fitness_max", "ea/fitness_mean",
-                "ea/teacher_is_rl", "ea/distill_loss", "ea/mutation_size"}
+                "ea/teacher_is_rl", "ea/distill_loss", "ea/mutation_size", "ea/mutation_size_min"}
     assert required <= tags, required - tags
+    assert min(e.value for e in events.Scalars("ea/mutation_size_min")) > 0  # every student of every generation moved
     assert "hyperparameters/text_summary" in events.Tags()["tensors"]
 
 
@@ -426,6 +631,44 @@ def test_saved_model_loads_with_weights_only_and_evaluates(erltd_run):
     assert torch.allclose(elite.sample(obs)[2], population.sample(obs, members=[ckpt["elite_index"]])[2])
     result = erl.main(tiny_args(evaluate_checkpoint=path))
     assert set(result) == {"rl_return", "elite_return"} and all(np.isfinite(list(result.values())))
+
+
+def buffer_of_a_run(monkeypatch, **overrides):
+    """Run the script and hand back its replay buffer."""
+    made = []
+
+    class Recorded(erl.ReplayBuffer):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            made.append(self)
+    monkeypatch.setattr(erl, "ReplayBuffer", Recorded)
+    summary = erl.main(tiny_args(eval_freq=0, bias_eval_freq=0, **overrides))
+    return made[0], summary
+
+
+def test_a_time_limit_end_is_stored_as_not_terminal_for_the_rl_actor_and_the_members(monkeypatch):
+    import gymnasium as gym
+    if "ShortPendulum-v1" not in gym.registry:  # never terminates; every episode is cut at 25 steps
+        gym.register("ShortPendulum-v1", entry_point="gymnasium.envs.classic_control.pendulum:PendulumEnv",
+                     max_episode_steps=25)
+    buffer, s = buffer_of_a_run(monkeypatch, env_id="ShortPendulum-v1", total_timesteps=600, learning_starts=200)
+    assert s["rl_frames"] >= 250 and s["population_frames"] >= 150 and buffer.size == 600
+    assert buffer.terminated[:buffer.size].sum().item() == 0.0
+    # the other way round: Hopper's random episodes end by falling over (terminated) within 200 frames
+    buffer, s = buffer_of_a_run(monkeypatch, pop_size=0, num_q=2, backup="min", total_timesteps=200,
+                                learning_starts=200)
+    assert buffer.terminated[:buffer.size].sum().item() >= 1.0
+
+
+def test_a_note_says_when_the_run_never_leaves_the_random_phase(capsys):
+    s = erl.main(tiny_args(pop_size=0, num_q=2, backup="min", total_timesteps=100, learning_starts=100,
+                           eval_freq=0, bias_eval_freq=0))
+    assert s["updates"] <= 1 and "plays random actions only" in capsys.readouterr().out
+
+
+def test_runs_started_in_the_same_second_get_their_own_folders(tmp_path):
+    names = [erl.unique_run_name(str(tmp_path), "Hopper-v4__x__1__1700000000") for _ in range(3)]
+    assert len(set(names)) == 3 and all((tmp_path / n).is_dir() for n in names)
 
 
 def test_plain_sac_mode_without_population():
