@@ -6,8 +6,11 @@ import ctypes
 import json
 import math
 import os
+import pickle
 import random
+import signal
 import sys
+import threading
 import time
 from dataclasses import asdict, dataclass
 from typing import Literal, Optional
@@ -45,6 +48,11 @@ class Args:
     """folder of the TensorBoard runs"""
     print_freq: int = 5000
     """print a progress line every this many frames"""
+    checkpoint_freq: int = 50_000
+    """write the complete training state to `runs/<run>/checkpoint.pt` every this many frames, at the first generation
+    boundary past each multiple (0: never; SIGINT/SIGTERM write one anyway)"""
+    resume: Optional[str] = None
+    """continue the run of this checkpoint (a checkpoint.pt, or its run folder) in the same folder, with its arguments"""
 
     # Environment and SAC
     env_id: str = "Hopper-v4"
@@ -158,7 +166,7 @@ def validate_args(args: Args) -> None:
     sizes = dict(total_timesteps=1, buffer_size=1, batch_size=1, num_q=1, critic_hidden=1, critic_layers=1,
                  actor_hidden=1, var_history=2, episodes_per_member=1, distill_batch_size=1, eval_episodes=1,
                  policy_frequency=1, target_frequency=0, tournament_size=1, redq_subset=1, num_elites=1, learning_starts=0, pop_size=0,
-                 distill_steps=0, eval_freq=0, bias_eval_freq=0, threads=0, print_freq=0)
+                 distill_steps=0, eval_freq=0, bias_eval_freq=0, threads=0, print_freq=0, checkpoint_freq=0)
     for name, least in sizes.items():
         if getattr(args, name) < least:
             fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; it must be at least {least}")
@@ -346,6 +354,17 @@ class ReplayBuffer:
         self.size = min(self.size + len(obs), self.capacity)
         return idx
 
+    FIELDS = ("obs", "next_obs", "actions", "rewards", "terminated", "sigma_history", "sigma_count")
+
+    def state_dict(self) -> dict:
+        """The filled part only (cloned: saving a slice would save the whole preallocated storage)."""
+        return {"ptr": self.ptr, "size": self.size, **{k: getattr(self, k)[: self.size].clone() for k in self.FIELDS}}
+
+    def load_state_dict(self, state: dict) -> None:
+        for k in self.FIELDS:
+            getattr(self, k)[: state["size"]] = state[k].to(self.device)
+        self.ptr, self.size = state["ptr"], state["size"]
+
     def sample(self, batch_size: int):
         idx = torch.randint(0, self.size, (batch_size,), device=self.device)
         return self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx], self.terminated[idx], idx
@@ -482,6 +501,22 @@ class EnsembleSAC:
             total, count = self.stat_sums.get(key, (0.0, 0))
             self.stat_sums[key] = (total + value, count + 1)
 
+    def state_dict(self) -> dict:
+        modules = ("actor", "actor_target", "critic", "critic_target", "actor_optimizer", "critic_optimizer",
+                   "alpha_optimizer")
+        return {**{name: getattr(self, name).state_dict() for name in modules}, "log_alpha": self.log_alpha.detach(),
+                "num_updates": self.num_updates}
+
+    def load_state_dict(self, state: dict) -> None:
+        for name, value in state.items():
+            if name == "log_alpha":
+                with torch.no_grad():
+                    self.log_alpha.copy_(value)
+            elif name == "num_updates":
+                self.num_updates = value
+            else:
+                getattr(self, name).load_state_dict(value)
+
     def actor_and_alpha_step(self, obs, stats: dict) -> None:
         """Alg. 1 l.21: one actor step, then one temperature step towards the target entropy -|A|."""
         args = self.args
@@ -518,6 +553,13 @@ class PerMemberAdam:
         self.m = [torch.zeros_like(p) for p in self.params]
         self.v = [torch.zeros_like(p) for p in self.params]
         self.steps = torch.zeros(self.params[0].shape[0], device=self.params[0].device)
+
+    def state_dict(self) -> dict:
+        return {"m": self.m, "v": self.v, "steps": self.steps}
+
+    def load_state_dict(self, state: dict) -> None:
+        for mine, saved in zip(self.m + self.v + [self.steps], state["m"] + state["v"] + [state["steps"]]):
+            mine.copy_(saved)
 
     def reset(self, members) -> None:
         for m, v in zip(self.m, self.v):
@@ -725,18 +767,137 @@ def q_bias(actor: Actor, critic: EnsembleCritic, env, gamma: float, device, gene
     return bias, bias / max(abs(float(np.mean(returns[:horizon]))), 1e-6)
 
 
+# ---------------------------------------------------------------- checkpoints: models, training state, resume
+SCRIPT = "erltd_continuous.py"
+RESUME_SAFE_FLAGS = ("total_timesteps", "threads", "print_freq", "checkpoint_freq", "save_model")
+
+
+def read_checkpoint(path: str, flag: str) -> dict:
+    """torch.load with weights_only=True (a pickle that would run code is refused); every failure is one line."""
+    if os.path.isdir(path):
+        fail(f"{flag} {path} is a directory; give a checkpoint file" + (" or a run folder holding checkpoint.pt"
+                                                                         if flag == "--resume" else ""))
+    if not os.path.exists(path):
+        fail(f"{flag} {path}: no such file (--save-model writes erltd.pt, --checkpoint-freq checkpoint.pt)")
+    if os.path.getsize(path) == 0:
+        fail(f"{flag} {path} is empty (0 bytes): not a checkpoint")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        if "weights_only" in str(error).lower() or "weights only" in str(error).lower():
+            fail(f"{flag} {path} holds Python objects that would run code when loaded: refused (weights_only=True)")
+        fail(f"{flag} {path} is not a readable torch checkpoint (UnpicklingError): truncated, corrupt or another "
+             f"kind of file")
+    except Exception as error:  # zip or pickle errors of a truncated or foreign file
+        fail(f"{flag} {path} is not a readable torch checkpoint ({type(error).__name__}): truncated, corrupt or "
+             f"another kind of file")
+    script = ckpt.get("script") if isinstance(ckpt, dict) else None
+    if script != SCRIPT:
+        fail(f"{flag} {path} is a checkpoint of {script}: use that script" if isinstance(script, str) else
+             f"{flag} {path} is not a checkpoint of {SCRIPT}")
+    return ckpt
+
+
+def write_checkpoint(path: str, state: dict) -> None:
+    """Atomic: write a temporary file beside `path`, flush it to disk, then rename it over `path`. A kill during the
+    write leaves the previous checkpoint as it was."""
+    tmp = f"{path}.tmp"
+    with open(tmp, "wb") as f:
+        torch.save(state, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def model_state(sac: EnsembleSAC, population: Optional[Actor], elite, obs_dim, act_dim, args: Args) -> dict:
+    """What --save-model writes and --evaluate-checkpoint reads; the training checkpoint holds it too."""
+    return {"script": SCRIPT, "args": asdict(args), "obs_dim": obs_dim, "act_dim": act_dim, "elite_index": elite,
+            "action_low": sac.actor.action_bias - sac.actor.action_scale,
+            "action_high": sac.actor.action_bias + sac.actor.action_scale,
+            "rl_actor": sac.actor.state_dict(), "critic": sac.critic.state_dict(),
+            "population": None if population is None else population.state_dict()}
+
+
 def save_checkpoint(path, sac: EnsembleSAC, population: Optional[Actor], elite, obs_dim, act_dim, args: Args):
-    torch.save({"args": asdict(args), "obs_dim": obs_dim, "act_dim": act_dim, "elite_index": elite,
-                "action_low": sac.actor.action_bias - sac.actor.action_scale,
-                "action_high": sac.actor.action_bias + sac.actor.action_scale,
-                "rl_actor": sac.actor.state_dict(), "critic": sac.critic.state_dict(),
-                "population": None if population is None else population.state_dict()}, path)
+    write_checkpoint(path, model_state(sac, population, elite, obs_dim, act_dim, args))
+
+
+def random_states(rng: np.random.Generator, bias_generator: torch.Generator, envs) -> dict:
+    """Every random state a run draws from: python, numpy (global and the EA's Generator), torch CPU and CUDA, the
+    Q-bias generator, and each environment's np_random and action space."""
+    legacy = np.random.get_state()
+    return {"python": random.getstate(), "numpy": (legacy[0], legacy[1].tolist(), *legacy[2:]),
+            "rng": rng.bit_generator.state, "torch": torch.get_rng_state(), "bias": bias_generator.get_state(),
+            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+            "envs": [(env.unwrapped.np_random.bit_generator.state, env.action_space.np_random.bit_generator.state)
+                     for env in envs]}
+
+
+def set_random_states(states: dict, rng: np.random.Generator, bias_generator: torch.Generator, envs) -> None:
+    random.setstate(states["python"])
+    np.random.set_state((states["numpy"][0], np.array(states["numpy"][1], dtype=np.uint32), *states["numpy"][2:]))
+    rng.bit_generator.state = states["rng"]
+    torch.set_rng_state(states["torch"])
+    bias_generator.set_state(states["bias"])
+    if states["cuda"] and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(states["cuda"])
+    for env, (env_state, space_state) in zip(envs, states["envs"]):
+        env.unwrapped.np_random.bit_generator.state = env_state
+        env.action_space.np_random.bit_generator.state = space_state
+
+
+def resumed_args(given: Args) -> tuple:
+    """--resume: the checkpoint's arguments, except the flags of RESUME_SAFE_FLAGS given on the command line; any
+    other flag given with a value that differs from the run's is an error. Returns (args, checkpoint, its path)."""
+    path = os.path.join(given.resume, "checkpoint.pt") if os.path.isdir(given.resume) else given.resume
+    ckpt = read_checkpoint(path, "--resume")
+    if "counters" not in ckpt:
+        fail(f"--resume {path} is a --save-model file (weights only); resume from a run's checkpoint.pt")
+    defaults, saved = asdict(Args()), {**asdict(Args()), **ckpt["args"]}
+    for name, value in asdict(given).items():
+        if name not in RESUME_SAFE_FLAGS + ("resume", "exp_name") and value != defaults[name] and value != saved[name]:
+            fail(f"--resume: --{name.replace('_', '-')} {value} differs from the run's {saved[name]}; when resuming "
+                 f"only --{', --'.join(f.replace('_', '-') for f in RESUME_SAFE_FLAGS)} may change")
+    saved.update({name: getattr(given, name) for name in RESUME_SAFE_FLAGS if getattr(given, name) != defaults[name]})
+    saved["resume"] = given.resume
+    return Args(**saved), ckpt, path
+
+
+class StopRequest:
+    """SIGINT / SIGTERM set `signum`; the loop then finishes its current update, writes a checkpoint and exits with
+    128 + signum (130 / 143). A second signal exits at once."""
+
+    def __init__(self):
+        self.signum, self.previous = None, {}
+        if threading.current_thread() is threading.main_thread():
+            self.previous = {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def __call__(self, signum, frame):
+        if self.signum is not None:
+            print(f"{signal.Signals(signum).name} again: exiting at once, no checkpoint", file=sys.stderr, flush=True)
+            os._exit(128 + signum)
+        self.signum = signum
+
+    def restore(self) -> None:
+        for s, handler in self.previous.items():
+            signal.signal(s, handler)
+
+
+def strict_json(value):
+    """JSON has no NaN or infinity: they become null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    return value
 
 
 def load_checkpoint(path, device="cpu"):
-    """Load a --save-model checkpoint safely (weights_only=True); returns (rl_actor, elite_actor or None, critic,
-    the run's arguments as a dict)."""
-    ckpt = torch.load(path, map_location=device, weights_only=True)
+    """Load a --save-model (or training) checkpoint safely (weights_only=True); returns (rl_actor, elite_actor or
+    None, critic, the run's arguments as a dict)."""
+    ckpt = read_checkpoint(path, "checkpoint")
     args = ckpt["args"]
     new_actor = lambda n: Actor(n, ckpt["obs_dim"], ckpt["act_dim"], args["actor_hidden"], ckpt["action_low"],
                                 ckpt["action_high"], args.get("actor_log_std", "clamp")).to(device)
@@ -756,14 +917,13 @@ def load_checkpoint(path, device="cpu"):
 
 
 def evaluate_checkpoint(args: Args) -> dict:
-    if not os.path.isfile(args.evaluate_checkpoint):
-        fail(f"--evaluate-checkpoint {args.evaluate_checkpoint}: no such file (it is written by --save-model)")
+    read_checkpoint(args.evaluate_checkpoint, "--evaluate-checkpoint")  # one-line errors before anything is built
     rl_actor, elite, _, saved = load_checkpoint(args.evaluate_checkpoint)
     envs = [make_env(saved["env_id"], args.seed + 10_000 + j) for j in range(args.eval_episodes)]  # its own env
     result = {"rl_return": evaluate(rl_actor, envs, "cpu")}
     if elite is not None:
         result["elite_return"] = evaluate(elite, envs, "cpu")
-    print("evaluation " + json.dumps(result))
+    print("evaluation " + json.dumps(strict_json(result)))
     return result
 
 
@@ -819,7 +979,7 @@ def run_generation(args: Args, population: Actor, sac: EnsembleSAC, buffer: Repl
                       teacher_is_elite, first_loss, last_loss, mutation_size)
 
 
-def log_generation(writer: SummaryWriter, gen: Generation, generation: int, global_step: int) -> None:
+def log_generation(writer: SummaryWriter, gen: Generation, generation: int, global_step: int) -> dict:
     scalars = {"ea/fitness_max": gen.fitness.max(), "ea/fitness_mean": gen.fitness.mean(),
                "ea/return_max": max(np.mean(r) for r in gen.returns), "ea/q_fitness": gen.q_fitness,
                "ea/mutation_size": gen.mutation_size.mean(), "ea/mutation_size_min": gen.mutation_size.min(),
@@ -827,8 +987,23 @@ def log_generation(writer: SummaryWriter, gen: Generation, generation: int, glob
     if gen.distill_loss_last is not None:
         scalars.update({"ea/distill_loss": gen.distill_loss_last.mean(), "ea/teacher_is_rl": np.mean(~gen.teacher_is_elite),
                         "ea/distill_loss_before": gen.distill_loss_first.mean()})
+    scalars = {key: float(value) for key, value in scalars.items()}
     for key, value in scalars.items():
-        writer.add_scalar(key, float(value), global_step)
+        writer.add_scalar(key, value, global_step)
+    return scalars
+
+
+GUARDED_LOSSES = ("losses/qf_loss", "losses/actor_loss", "losses/alpha_loss", "losses/alpha", "ea/distill_loss")
+
+
+def stop_if_not_finite(scalars: dict, frame: int, checkpoint_path: str, checkpoint_step) -> None:
+    """The NaN guard: a non-finite loss or temperature ends the run in one line; the last checkpoint stays good."""
+    for name in GUARDED_LOSSES:
+        if name in scalars and not math.isfinite(scalars[name]):
+            kept = "no checkpoint was written yet" if checkpoint_step is None else \
+                f"the last good checkpoint is {checkpoint_path} (frame {checkpoint_step})"
+            fail(f"{name} is {scalars[name]} by frame {frame}: run stopped; {kept}; lower the learning rates "
+                 f"or check the environment's rewards")
 
 
 def unique_run_name(log_dir: str, base: str) -> str:
@@ -844,14 +1019,26 @@ def unique_run_name(log_dir: str, base: str) -> str:
 
 
 # ---------------------------------------------------------------- training loop
+COUNTERS = ("global_step", "rl_frames", "pop_frames_total", "generation", "elite", "owed_updates", "owed_batch",
+            "next_eval", "next_bias", "next_print", "next_checkpoint", "checkpoint_step", "eval_history", "last_eval")
+
+
 def main(args: Args) -> dict:
     validate_args(args)
     if args.evaluate_checkpoint:
         return evaluate_checkpoint(args)
+    ckpt = None
+    if args.resume:  # the checkpoint's arguments and run folder
+        args, ckpt, checkpoint_path = resumed_args(args)
+        run_dir = os.path.dirname(os.path.abspath(checkpoint_path))
+        run_name = os.path.basename(run_dir)
+    else:
+        run_name = unique_run_name(args.log_dir, f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}")
+        run_dir = os.path.join(args.log_dir, run_name)
+        checkpoint_path = os.path.join(run_dir, "checkpoint.pt")
     if args.learning_starts >= args.total_timesteps:
         print(f"note: --learning-starts {args.learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
               f"plays random actions only (one update at most, at its last frame)", flush=True)
-    run_name = unique_run_name(args.log_dir, f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}")
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
@@ -873,8 +1060,6 @@ def main(args: Args) -> dict:
                  for j in range(args.eval_episodes)]
     bias_env = make_env(args.env_id, args.seed + 20_000) if args.bias_eval_freq else None
 
-    writer = SummaryWriter(f"{args.log_dir}/{run_name}")
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
     buffer = ReplayBuffer(args.buffer_size, obs_dim, act_dim, args.var_history, device)  # Alg. 1 l.5
     sac = EnsembleSAC(obs_dim, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
     population, distill_optimizer, elite = None, None, None
@@ -883,11 +1068,25 @@ def main(args: Args) -> dict:
         population.to(device)
         distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
     rl_policy = actor_policy(sac.actor, device, deterministic=False)
+    all_envs = [env, *pop_envs, *eval_envs] + ([bias_env] if bias_env else [])
 
-    global_step, rl_frames, pop_frames_total, generation = 0, 0, 0, 0
+    global_step, rl_frames, pop_frames_total, generation, elite, owed_updates, owed_batch = 0, 0, 0, 0, None, 0, 0
     next_eval, next_bias, next_print = args.eval_freq or math.inf, args.bias_eval_freq or math.inf, args.print_freq or math.inf
-    start_time, learning_start_time, learning_start_step = time.time(), None, None
-    eval_history, last_eval, last_print = [], float("nan"), (0, start_time)
+    next_checkpoint, checkpoint_step, eval_history, last_eval = args.checkpoint_freq or math.inf, None, [], math.nan
+    if ckpt is not None:  # --resume: every piece of the training state as it was at the checkpoint
+        sac.load_state_dict(ckpt["sac"])
+        buffer.load_state_dict(ckpt["buffer"])
+        if population is not None:
+            population.load_state_dict(ckpt["population"])
+            distill_optimizer.load_state_dict(ckpt["distill_optimizer"])
+        set_random_states(ckpt["random_states"], rng, bias_generator, all_envs)
+        (global_step, rl_frames, pop_frames_total, generation, elite, owed_updates, owed_batch, next_eval, next_bias,
+         next_print, next_checkpoint, checkpoint_step, eval_history, last_eval) = (ckpt["counters"][k] for k in COUNTERS)
+        print(f"resumed {run_name} at frame {global_step}", flush=True)
+    writer = SummaryWriter(run_dir, purge_step=global_step if ckpt is not None else None)  # no duplicate steps
+    if ckpt is None:
+        writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+    start_time, learning_start_time, learning_start_step, last_print = time.time(), None, None, (global_step, time.time())
 
     def evaluate_and_report(final: bool = False) -> None:
         """Evaluation, Q bias and the progress line, whichever is due at `global_step` (all of them at the end)."""
@@ -928,7 +1127,46 @@ def main(args: Args) -> dict:
             while next_print <= global_step:
                 next_print += args.print_freq
 
-    while global_step < args.total_timesteps:
+    stop = StopRequest()
+    while True:
+        # ---- (f) the updates that the last generation's frames pay for, with the dynamic batch size. At the top of
+        # the loop, so that a run resumed from a checkpoint written on a signal pays what it still owed.
+        while owed_updates and stop.signum is None:
+            sac.update(owed_batch)
+            owed_updates -= 1
+        if sac.stat_sums:
+            stats = sac.pop_stats()
+            for key, value in stats.items():
+                writer.add_scalar(key, value, global_step)
+            writer.add_scalar("charts/dynamic_batch_size", owed_batch, global_step)
+            stop_if_not_finite(stats, global_step, checkpoint_path, checkpoint_step)
+        if global_step:
+            writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
+
+        # ---- a generation boundary, no episode half played: checkpoint when due, asked to stop, or at the end (so
+        # that a larger --total-timesteps can extend the run), then stop or end
+        at_end = global_step >= args.total_timesteps and args.checkpoint_freq > 0
+        if stop.signum is not None or next_checkpoint <= global_step or at_end:
+            while next_checkpoint <= global_step:
+                next_checkpoint += args.checkpoint_freq
+            checkpoint_step = global_step
+            counters = dict(zip(COUNTERS, (global_step, rl_frames, pop_frames_total, generation, elite, owed_updates,
+                                           owed_batch, next_eval, next_bias, next_print, next_checkpoint,
+                                           checkpoint_step, eval_history, last_eval)))
+            write_checkpoint(checkpoint_path, {
+                **model_state(sac, population, elite, obs_dim, act_dim, args), "counters": counters,
+                "sac": sac.state_dict(), "buffer": buffer.state_dict(), "random_states": random_states(
+                    rng, bias_generator, all_envs),
+                "distill_optimizer": None if population is None else distill_optimizer.state_dict()})
+        if stop.signum is not None:
+            print(f"interrupted at frame {global_step}; resume with: python {SCRIPT} --resume {run_dir}",
+                  file=sys.stderr, flush=True)
+            writer.close()
+            stop.restore()
+            sys.exit(128 + stop.signum)
+        if global_step >= args.total_timesteps:
+            break
+
         # ---- (a)-(d) one generation of the population, once the random phase is over
         pop_frames = 0
         if population is not None and global_step >= args.learning_starts:
@@ -936,13 +1174,14 @@ def main(args: Args) -> dict:
                                  args.total_timesteps - global_step, device)
             elite, pop_frames, generation = gen.elites[0], gen.frames, generation + 1
             global_step, pop_frames_total = global_step + gen.frames, pop_frames_total + gen.frames
-            log_generation(writer, gen, generation, global_step)
+            stop_if_not_finite(log_generation(writer, gen, generation, global_step), global_step, checkpoint_path,
+                               checkpoint_step)
             evaluate_and_report()
 
         # ---- (e) the RL actor plays one episode, one SAC update (batch `batch_size`) per frame (Alg. 1 l.7-22)
         obs = env.reset()[0].astype(np.float32)
         episode_return, episode_length, done = 0.0, 0, False
-        while not done and global_step < args.total_timesteps:
+        while not done and global_step < args.total_timesteps and stop.signum is None:
             if global_step < args.learning_starts:  # uniform random actions before learning starts
                 action = rng.uniform(low, high, size=(1, act_dim)).astype(np.float32)[0]
             else:
@@ -956,21 +1195,14 @@ def main(args: Args) -> dict:
             if global_step >= args.learning_starts:
                 sac.update(args.batch_size)
             obs, done = next_obs, terminated or truncated
-        if episode_length:
+        if episode_length and done:
             writer.add_scalar("charts/episodic_return", episode_return, global_step)
             writer.add_scalar("charts/episodic_length", episode_length, global_step)
-
-        # ---- (f) as many more updates as the population played frames, with the dynamic batch size
-        batch = dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch \
+        owed_updates = pop_frames  # paid at the top of the loop, step (f)
+        owed_batch = dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch \
             else args.batch_size
-        for _ in range(pop_frames):
-            sac.update(batch)
-        if sac.stat_sums:
-            for key, value in sac.pop_stats().items():
-                writer.add_scalar(key, value, global_step)
-            writer.add_scalar("charts/dynamic_batch_size", batch, global_step)
-        writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
 
+    stop.restore()
     learning_sps = None
     if learning_start_time is not None and global_step > learning_start_step:
         learning_sps = (global_step - learning_start_step) / (time.time() - learning_start_time)
@@ -979,12 +1211,12 @@ def main(args: Args) -> dict:
                "generations": generation, "updates": sac.num_updates, "learning_sps": learning_sps,
                "final_return": last_eval, "eval_history": eval_history, "run_name": run_name}
     if args.save_model:
-        path = f"{args.log_dir}/{run_name}/erltd.pt"
+        path = os.path.join(run_dir, "erltd.pt")
         save_checkpoint(path, sac, population, elite, obs_dim, act_dim, args)
         summary["model_path"] = path
         print(f"model saved to {path}")
-    print("summary " + json.dumps(summary), flush=True)
-    for e in [env, *pop_envs, *eval_envs] + ([bias_env] if bias_env else []):
+    print("summary " + json.dumps(strict_json(summary), allow_nan=False), flush=True)
+    for e in all_envs:
         e.close()
     writer.close()
     return summary

@@ -739,3 +739,185 @@ def test_args_have_a_docstring_for_every_flag():
     for field in dataclasses.fields(erl.Args):
         after = source.split(f"    {field.name}: ", 1)[1].splitlines()[1].strip()
         assert after.startswith('"""'), field.name
+
+
+# ---------------------------------------------------------------- long runs: checkpoints, resume, signals, NaN guard
+import signal  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+SCRIPT = os.path.join(ROOT, "erltd_continuous.py")
+TINY_FLAGS = ["--total-timesteps", "1500", "--learning-starts", "400", "--buffer-size", "5000", "--batch-size", "32",
+              "--num-q", "3", "--critic-hidden", "32", "--critic-layers", "1", "--actor-hidden", "32", "--pop-size",
+              "3", "--distill-steps", "2", "--distill-batch-size", "16", "--eval-freq", "300", "--eval-episodes", "2",
+              "--bias-eval-freq", "500", "--print-freq", "0", "--threads", "1", "--no-cuda", "--save-model"]
+
+
+def script(*flags, **popen):
+    return subprocess.Popen([sys.executable, "-W", "ignore", SCRIPT, *flags], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=ROOT, **popen)
+
+
+def our_lines(stderr):
+    """stderr without gymnasium's -v4 deprecation warning (two lines) and MuJoCo's own warnings."""
+    return [l for l in stderr.splitlines() if l.strip() and "deprecation" not in l.lower()
+            and not l.startswith("WARNING: Nan, Inf")]
+
+
+def summary_of(stdout):
+    return json.loads(next(l for l in stdout.splitlines() if l.startswith("summary "))[len("summary "):])
+
+
+def wait_for(path, proc, timeout=120):
+    start = time.time()
+    while not os.path.exists(path):
+        assert proc.poll() is None and time.time() - start < timeout, "no checkpoint appeared"
+        time.sleep(0.01)
+
+
+def final_weights(summary):
+    return torch.load(summary["model_path"], weights_only=True)
+
+
+import json  # noqa: E402
+
+
+def test_a_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_as_the_uninterrupted_run(tmp_path):
+    whole = script(*TINY_FLAGS, "--checkpoint-freq", "600", "--log-dir", str(tmp_path / "whole"))
+    out, err = whole.communicate(timeout=300)
+    assert whole.returncode == 0, err
+    reference = summary_of(out)
+    killed = script(*TINY_FLAGS, "--checkpoint-freq", "600", "--log-dir", str(tmp_path / "killed"))
+    run_dir = None
+    while run_dir is None:
+        found = glob.glob(str(tmp_path / "killed" / "*" / "checkpoint.pt"))
+        run_dir = os.path.dirname(found[0]) if found else None
+        assert killed.poll() is None, "the run ended before its first checkpoint"
+        time.sleep(0.01)
+    killed.send_signal(signal.SIGKILL)
+    killed.wait()
+    assert 600 <= torch.load(os.path.join(run_dir, "checkpoint.pt"), weights_only=True)["counters"]["global_step"] < 1500
+    resumed = script("--resume", run_dir)
+    out, err = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, err
+    summary = summary_of(out)
+    assert summary["eval_history"] == reference["eval_history"] and summary["updates"] == reference["updates"]
+    mine, theirs = final_weights(summary), final_weights(reference)
+    for part in ("rl_actor", "critic", "population"):
+        assert all(torch.equal(mine[part][k], theirs[part][k]) for k in theirs[part]), part
+    # TensorBoard continued in the same run folder without duplicate steps
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    events = EventAccumulator(run_dir)
+    events.Reload()
+    steps = [e.step for e in events.Scalars("eval/return")]
+    assert steps == sorted(set(steps)) == [h["frames"] for h in reference["eval_history"]]
+
+
+def test_a_kill_during_the_checkpoint_write_leaves_the_previous_checkpoint_loadable(tmp_path, monkeypatch):
+    path = str(tmp_path / "checkpoint.pt")
+    erl.write_checkpoint(path, {"script": erl.SCRIPT, "weights": torch.arange(5.0)})
+
+    def dies_half_way(obj, f):
+        f.write(b"PK\x03\x04 half a zip")
+        raise KeyboardInterrupt  # as if the process were killed here
+    monkeypatch.setattr(torch, "save", dies_half_way)
+    with pytest.raises(KeyboardInterrupt):
+        erl.write_checkpoint(path, {"script": erl.SCRIPT, "weights": torch.zeros(5)})
+    assert torch.equal(erl.read_checkpoint(path, "--resume")["weights"], torch.arange(5.0))
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_writes_a_checkpoint_says_how_to_resume_and_exits_cleanly(tmp_path, sig, code):
+    proc = script(*TINY_FLAGS, "--total-timesteps", "100000", "--checkpoint-freq", "0", "--eval-freq", "0",
+                  "--log-dir", str(tmp_path))
+    while not glob.glob(str(tmp_path / "*" / "events.*")):
+        time.sleep(0.05)
+    time.sleep(4)  # well into the learning phase
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=120)
+    lines = our_lines(err)
+    assert proc.returncode == code and "Traceback" not in err and len(lines) == 1, err
+    assert lines[0].startswith("interrupted at frame ") and "--resume" in lines[0]
+    run_dir = lines[0].split("--resume ")[1]
+    ckpt = erl.read_checkpoint(os.path.join(run_dir, "checkpoint.pt"), "--resume")
+    assert ckpt["counters"]["global_step"] == int(lines[0].split()[3].rstrip(";"))
+    resumed = script("--resume", run_dir, "--total-timesteps", str(ckpt["counters"]["global_step"] + 200))
+    out, err = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, err
+    assert summary_of(out)["frames"] == ckpt["counters"]["global_step"] + 200  # --total-timesteps extends a run
+
+
+def test_a_second_signal_exits_at_once():
+    code = ("import erltd_continuous as erl, os, signal, time\n"
+            "stop = erl.StopRequest()\n"
+            "os.kill(os.getpid(), signal.SIGINT)\n"
+            "time.sleep(0.2)\n"
+            "assert stop.signum == signal.SIGINT\n"
+            "os.kill(os.getpid(), signal.SIGINT)\n"
+            "time.sleep(5)\n"
+            "print('still running')\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert result.returncode == 130 and "still running" not in result.stdout and "Traceback" not in result.stderr
+
+
+def test_non_finite_losses_stop_the_run_in_one_line_and_keep_the_last_good_checkpoint(tmp_path):
+    proc = script(*TINY_FLAGS, "--q-lr", "1e30", "--policy-lr", "1e30", "--checkpoint-freq", "200",
+                  "--log-dir", str(tmp_path))
+    out, err = proc.communicate(timeout=300)
+    ours = [l for l in err.splitlines() if "erltd_continuous.py: error:" in l]
+    assert proc.returncode != 0 and "Traceback" not in err and len(ours) == 1, err
+    assert "losses/" in ours[0] and "by frame" in ours[0] and "the last good checkpoint is" in ours[0]
+    assert "summary " not in out
+    path = ours[0].split("the last good checkpoint is ")[1].split(" (frame")[0]
+    ckpt = erl.read_checkpoint(path, "--resume")
+    assert all(torch.isfinite(v).all() for v in ckpt["critic"].values())
+    assert ckpt["counters"]["global_step"] <= 400 < int(ours[0].split("by frame ")[1].split(":")[0])
+
+
+def test_the_summary_is_strict_json():
+    assert erl.strict_json({"a": math.nan, "b": [1.0, math.inf], "c": {"d": 2}}) == {"a": None, "b": [1.0, None],
+                                                                                   "c": {"d": 2}}
+
+
+class RunsCode:
+    def __reduce__(self):
+        return (os.system, (f"touch {os.path.join(ROOT, 'runs', 'PWNED')}",))
+
+
+@pytest.mark.parametrize("kind, message", [
+    ("missing", "no such file"), ("directory", "is a directory"), ("empty", "is empty"),
+    ("truncated", "not a readable torch checkpoint"), ("garbage", "not a readable torch checkpoint"),
+    ("foreign", "is not a checkpoint of erltd_continuous.py"), ("pixels", "is a checkpoint of erltd_drq_pixels.py"),
+    ("code", "would run code when loaded: refused"),
+])
+@pytest.mark.parametrize("flag", ["--resume", "--evaluate-checkpoint"])
+def test_checkpoint_errors_are_one_line(tmp_path, kind, message, flag):
+    path = tmp_path / "checkpoint.pt"
+    if kind == "directory":
+        path = tmp_path / "folder"
+        path.mkdir()
+    elif kind == "empty":
+        path.write_bytes(b"")
+    elif kind == "truncated":
+        erl.write_checkpoint(str(path), {"script": erl.SCRIPT, "weights": torch.randn(1000)})
+        path.write_bytes(path.read_bytes()[:1500])
+    elif kind == "garbage":
+        path.write_bytes(b"this is no checkpoint at all\n" * 20)
+    elif kind == "foreign":
+        torch.save({"weights": torch.randn(3)}, path)
+    elif kind == "pixels":
+        torch.save({"script": "erltd_drq_pixels.py", "weights": torch.randn(3)}, path)
+    elif kind == "code":
+        torch.save({"script": erl.SCRIPT, "payload": RunsCode()}, path)
+    if flag == "--resume" and kind == "directory":
+        message = "no such file"  # a run folder without checkpoint.pt
+    assert_one_line_error("erltd_continuous.py", [flag, str(path)], message)
+    assert not os.path.exists(os.path.join(ROOT, "runs", "PWNED"))
+
+
+def test_resume_refuses_a_changed_flag_in_one_line(tmp_path):
+    erl.main(tiny_args(total_timesteps=500, eval_freq=0, bias_eval_freq=0, checkpoint_freq=450,
+                       log_dir=str(tmp_path)))
+    run_dir = glob.glob(str(tmp_path / "*"))[0]
+    assert_one_line_error("erltd_continuous.py", ["--resume", run_dir, "--seed", "7"], "--seed 7 differs from the run's 1")
