@@ -10,7 +10,15 @@ job's TensorBoard files and log come back to `--out`, so no shared file system i
 
 Every job has its folder `<out>/<env>/<variant>/seed<k>/` with `log.txt`, its TensorBoard run under `runs/` and,
 once it has succeeded, `done.json` (the script's final summary). A job with `done.json` is never rerun: to resume
-a grid, run the same command again. A failed job is reported with its log path and does not stop the others.
+a grid, run the same command again. A job without `done.json` whose run folder holds a `checkpoint.pt` (the
+scripts write one every `--checkpoint-freq` frames and on SIGINT/SIGTERM) continues from it with `--resume`, its
+log appended to `log.txt`. A failed job (non-zero exit, e.g. the NaN guard, or a summary that is not strict JSON)
+is reported with its log path and does not stop the others.
+
+With Ray, a job runs in a scratch folder of its worker and its files come back when it ends, so a job whose worker
+is lost restarts from scratch. `--ray-shared-out` runs every job in its own folder under `--out` instead: give an
+`--out` that every node mounts at the same path (NFS, a cluster file system), and lost or interrupted jobs resume
+from their checkpoints as on the local pool.
 Read the results with `benchmark/report.py <out>`.
 
 The variant `cleanrl` runs CleanRL's own SAC (`--cleanrl-script`, e.g. a checkout's cleanrl/sac_continuous_action.py,
@@ -76,17 +84,40 @@ def cleanrl_command(python, script, env_id, seed, total_timesteps, extra):
     return cmd + (["--total-timesteps", str(total_timesteps)] if total_timesteps else []) + extra
 
 
+def latest_checkpoint(workdir):
+    """The run folder (relative to `workdir`) of the newest `runs/*/checkpoint.pt` in a job folder, or None."""
+    found = [os.path.join(folder, "checkpoint.pt") for folder, _, names in os.walk(os.path.join(workdir, "runs"))
+             if "checkpoint.pt" in names]
+    return os.path.relpath(os.path.dirname(max(found, key=os.path.getmtime)), workdir) if found else None
+
+
+def strict_summary(text):
+    """The script's summary line as JSON; NaN or infinity (not JSON) make the job count as failed."""
+    def refuse(constant):
+        raise ValueError(f"summary holds {constant}")
+    try:
+        return json.loads(text, parse_constant=refuse)
+    except ValueError:
+        return None
+
+
 def run_job(cmd, workdir, threads=None):
     """Run one job in `workdir` (its log goes to log.txt); returns (exit code, the script's summary or None).
     A job that is not one of our scripts (the CleanRL reference) has no summary line: its summary records the
     command, once it exited 0 and left a TensorBoard run."""
     os.makedirs(workdir, exist_ok=True)
     ours = os.path.basename(cmd[0]) in (STATE_SCRIPT, PIXEL_SCRIPT)
+    resume = latest_checkpoint(workdir) if ours else None
+    if resume:  # an interrupted or lost job: continue it (the checkpoint holds its arguments)
+        cmd = cmd + ["--resume", resume]
     env = dict(os.environ)
     if not ours:  # CleanRL: its package on the path, torch's threads from OMP_NUM_THREADS
         env["PYTHONPATH"] = os.path.dirname(os.path.dirname(os.path.abspath(cmd[1])))
         env["OMP_NUM_THREADS"] = str(threads or 1)
-    with open(os.path.join(workdir, "log.txt"), "w") as log:
+    with open(os.path.join(workdir, "log.txt"), "a" if resume else "w") as log:
+        if resume:
+            log.write(f"\n[benchmark/run.py] resuming from {resume}/checkpoint.pt\n")
+            log.flush()
         rc = subprocess.run([sys.executable, "-W", "ignore", *cmd] if ours else cmd, stdout=log,
                             stderr=subprocess.STDOUT, cwd=workdir, env=env).returncode
     if not ours:
@@ -97,18 +128,21 @@ def run_job(cmd, workdir, threads=None):
     with open(os.path.join(workdir, "log.txt")) as log:
         for line in log:
             if line.startswith("summary "):
-                summary = json.loads(line[len("summary "):])
+                summary = strict_summary(line[len("summary "):])
     return rc, summary
 
 
-def run_job_on_ray_worker(cmd):
-    """Ray task body: run the job in a scratch folder on the worker, with the script from the copy of the repository
-    that Ray unpacked as the task's working directory; return its exit code, summary and files."""
+def run_job_on_ray_worker(cmd, shared_workdir=None):
+    """Ray task body: run the job in a scratch folder on the worker (or in `shared_workdir`, a folder that every
+    node sees, where it can resume), with the script from the copy of the repository that Ray unpacked as the
+    task's working directory; return its exit code, summary and files (none from a shared folder)."""
     import shutil
     import tempfile
 
-    workdir = tempfile.mkdtemp(prefix="erltd-job-")
     cmd = [os.path.join(os.getcwd(), os.path.basename(cmd[0]))] + cmd[1:]
+    if shared_workdir:
+        return (*run_job(cmd, shared_workdir), {})
+    workdir = tempfile.mkdtemp(prefix="erltd-job-")
     try:
         rc, summary = run_job(cmd, workdir)
         files = {}
@@ -144,6 +178,9 @@ def main(argv=None):
     parser.add_argument("--gpus", type=float, default=0.0, help="GPUs per job (Ray only; the scripts pick CUDA)")
     parser.add_argument("--ray", action="store_true", help="run the jobs as tasks of a local Ray")
     parser.add_argument("--ray-address", help="address of a Ray cluster (implies --ray)")
+    parser.add_argument("--ray-shared-out", action="store_true",
+                        help="Ray jobs run in their folders under --out, which every node must mount at the same path; "
+                             "then lost or interrupted jobs resume from their checkpoints")
     parser.add_argument("--progress-every", type=float, default=30.0, help="seconds between progress lines")
     parser.add_argument("--cleanrl-python", help="python of the venv that runs CleanRL (for the variant cleanrl)")
     parser.add_argument("--cleanrl-script", help="CleanRL's sac_continuous_action.py (for the variant cleanrl)")
@@ -209,7 +246,8 @@ def main(argv=None):
             "working_dir": ROOT, "excludes": ["runs/", "videos/", "benchmark/out/", "benchmark/results/", ".venv/",
                                               ".git/", "*.pt"]}, log_to_driver=False)
         remote = ray.remote(num_cpus=args.threads, num_gpus=args.gpus)(run_job_on_ray_worker)
-        pending = {remote.remote(cmd): workdir for workdir, cmd in jobs}
+        pending = {remote.remote(cmd, os.path.abspath(workdir) if args.ray_shared_out else None): workdir
+                   for workdir, cmd in jobs}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=args.progress_every)
             for ref in ready:

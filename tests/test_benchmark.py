@@ -120,3 +120,21 @@ def test_interpolation_matches_numpy():
     run_ = {"steps": np.array([0.0, 10.0, 20.0]), "values": np.array([0.0, 5.0, 30.0])}
     assert report.value_at(run_, 15) == pytest.approx(17.5)
     assert report.value_at(run_, 25) is None
+
+
+def test_a_job_with_a_checkpoint_but_no_done_json_resumes_from_it(tmp_path, capsys):
+    assert grid(tmp_path, "--variants", "erltd", "--extra", TINY + " --checkpoint-freq 150") == 0
+    job = tmp_path / "Hopper-v4" / "erltd" / "seed1"
+    first = json.load(open(job / "done.json"))
+    os.remove(job / "done.json")  # as if the job had been killed after its last checkpoint
+    assert grid(tmp_path, "--variants", "erltd", "--extra", TINY + " --checkpoint-freq 150") == 0
+    log = open(job / "log.txt").read()
+    assert "resuming from runs/" in log and "resumed Hopper-v4__erltd__1__" in log
+    assert log.count("summary ") == 2  # the first attempt's log is kept
+    again = json.load(open(job / "done.json"))
+    assert again["run_name"] == first["run_name"] and again["frames"] == 300
+
+
+def test_a_summary_with_nan_is_not_a_success():
+    assert run.strict_summary('{"final_return": NaN}') is None
+    assert run.strict_summary('{"final_return": null}') == {"final_return": None}
