@@ -839,7 +839,8 @@ def evaluate(actor: Actor, encode, envs, device, members=None) -> float:
 
 
 def save_checkpoint(path, drq: EnsembleDrQ, population: Optional[Actor], elite, obs_shape, act_dim, args: Args):
-    torch.save({"args": asdict(args), "obs_shape": list(obs_shape), "act_dim": act_dim, "elite_index": elite,
+    torch.save({"script": "erltd_drq_pixels.py", "args": asdict(args), "obs_shape": list(obs_shape), "act_dim": act_dim,
+                "elite_index": elite,
                 "action_low": drq.actor.action_bias - drq.actor.action_scale,
                 "action_high": drq.actor.action_bias + drq.actor.action_scale,
                 "rl_actor": drq.actor.state_dict(), "critic": drq.critic.state_dict(),

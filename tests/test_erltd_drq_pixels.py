@@ -110,6 +110,8 @@ def test_smoke_run_with_population_counts_env_frames(tmp_path, monkeypatch):
     assert s["generations"] >= 1 and np.isfinite(s["final_return"])
     rl_actor, elite, critic, saved = pixels.load_checkpoint(s["model_path"])
     assert elite is not None and saved["env_id"] == "cartpole-swingup" and critic.num_q == 3
+    path = os.path.abspath(s["model_path"])  # the state script names the script that wrote it
+    assert_one_line_error("erltd_continuous.py", ["--evaluate-checkpoint", path], "is a checkpoint of erltd_drq_pixels.py")
     videos = list((tmp_path / "videos").glob("*/eval-episode-*.mp4"))
     assert len(videos) == 2 and all(v.stat().st_size > 1000 for v in videos)  # the RL actor's and the elite's
 
