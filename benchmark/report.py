@@ -49,7 +49,7 @@ def load_scalars(path, tags):
                   np.array([e.value for e in events.Scalars(tag)], dtype=float)) for tag in tags if tag in available}
 
 
-def collect(folders, tag, frames):
+def collect(folders, tag, frames, window=0):
     """Load the runs; returns ({(env, variant): [run, ...]}, skipped [(path, reason)])."""
     runs, skipped = find_runs(folders)
     groups = defaultdict(list)
@@ -70,27 +70,34 @@ def collect(folders, tag, frames):
     for (env, variant), members in groups.items():
         for f in frames:
             for run in members:
-                if run["steps"][-1] < f:
+                if value_at(run, f, window) is None:
                     skipped.append((run["path"], f"too short for {f} frames (last {tag} at {int(run['steps'][-1])})"))
     return groups, skipped
 
 
-def value_at(run, frame):
-    if run["steps"][-1] < frame:
+def value_at(run, frame, window=0):
+    """A seed's value at `frame`: its curve interpolated there, or with `window` > 0 the mean of its points in
+    (frame - window, frame] (training episode returns, one point per episode, are too noisy to read one by one)."""
+    if (run["steps"][-1] <= frame - window) if window > 0 else (run["steps"][-1] < frame):
         return None
+    if window > 0:
+        inside = (run["steps"] > frame - window) & (run["steps"] <= frame)
+        if inside.any():
+            return float(run["values"][inside].mean())
     return float(np.interp(frame, run["steps"], run["values"]))
 
 
-def score_table(groups, frames, tag):
+def score_table(groups, frames, tag, window=0):
     lines = [f"| env | variant | seeds | " + " | ".join(f"{f:,} frames" for f in frames) + " |",
              "|-|-|-|" + "-|" * len(frames)]
     for (env, variant), members in sorted(groups.items()):
         cells = []
         for f in frames:
-            values = [v for v in (value_at(run, f) for run in members) if v is not None]
+            values = [v for v in (value_at(run, f, window) for run in members) if v is not None]
             cells.append(f"{np.mean(values):.1f} ± {np.std(values):.1f} (n={len(values)})" if values else "—")
         lines.append(f"| {env} | {variant} | {len(members)} | " + " | ".join(cells) + " |")
-    return [f"Mean ± std over seeds of `{tag}` (population std, n seeds)", ""] + lines
+    how = f", each seed's mean over the {window:,} frames up to each column" if window else ""
+    return [f"Mean ± std over seeds of `{tag}` (population std, n seeds{how})", ""] + lines
 
 
 def speed_table(groups):
@@ -136,10 +143,12 @@ def main(argv=None):
     parser.add_argument("folders", nargs="+", help="folders to search for TensorBoard runs")
     parser.add_argument("--frames", nargs="+", type=int, default=[100_000, 500_000], help="frame counts of the table")
     parser.add_argument("--tag", default="eval/return")
+    parser.add_argument("--window", type=int, default=0,
+                        help="average each seed's points over this many frames up to each column (0: interpolate)")
     parser.add_argument("--out", help="where curves.png and table.md go (default: the first folder)")
     args = parser.parse_args(argv)
     out = args.out or args.folders[0]
-    groups, skipped = collect(args.folders, args.tag, args.frames)
+    groups, skipped = collect(args.folders, args.tag, args.frames, args.window)
     for path, reason in skipped:
         print(f"skipped {path}: {reason}")
     if not groups:
@@ -147,7 +156,7 @@ def main(argv=None):
         return 1
     os.makedirs(out, exist_ok=True)
     plot_curves(groups, os.path.join(out, "curves.png"), args.tag)
-    text = "\n".join(score_table(groups, args.frames, args.tag) + [""] + speed_table(groups)
+    text = "\n".join(score_table(groups, args.frames, args.tag, args.window) + [""] + speed_table(groups)
                      + ([""] + ["Skipped:"] + [f"- {p}: {r}" for p, r in skipped] if skipped else []))
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(text + "\n")

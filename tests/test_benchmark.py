@@ -138,3 +138,15 @@ def test_a_job_with_a_checkpoint_but_no_done_json_resumes_from_it(tmp_path, caps
 def test_a_summary_with_nan_is_not_a_success():
     assert run.strict_summary('{"final_return": NaN}') is None
     assert run.strict_summary('{"final_return": null}') == {"final_return": None}
+
+
+def test_report_window_averages_each_seeds_points_up_to_each_column(tmp_path):
+    runs = tmp_path / "runs"
+    # training-episode-like points: seed 1 ends its last episode at 2900, before the 3000 column
+    write_run(runs, "Hopper-v4", "A", 1, [(500, 1.0), (900, 3.0), (1500, 10.0), (2100, 20.0), (2900, 30.0)])
+    write_run(runs, "Hopper-v4", "A", 2, [(400, 5.0), (1000, 7.0), (2600, 40.0), (3000, 50.0)])
+    assert report.main([str(runs), "--frames", "1000", "3000", "--window", "1000", "--out", str(tmp_path / "out")]) == 0
+    table = open(tmp_path / "out" / "table.md").read()
+    # 1000: seed 1 mean(1, 3) = 2, seed 2 mean(5, 7) = 6 -> 4 ± 2; 3000: (2000, 3000] holds seed 1's 20 and 30
+    # -> 25 and seed 2's 40 and 50 -> 45, so 35 ± 10 (seed 1 counts, though its last point is before 3000)
+    assert "| Hopper-v4 | A | 2 | 4.0 ± 2.0 (n=2) | 35.0 ± 10.0 (n=2) |" in table
