@@ -784,7 +784,7 @@ def read_checkpoint(path: str, flag: str) -> dict:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as error:
-        if "weights_only" in str(error).lower() or "weights only" in str(error).lower():
+        if "GLOBAL" in str(error):  # a class or function to call: what an attack or a foreign pickle holds
             fail(f"{flag} {path} holds Python objects that would run code when loaded: refused (weights_only=True)")
         fail(f"{flag} {path} is not a readable torch checkpoint (UnpicklingError): truncated, corrupt or another "
              f"kind of file")
@@ -1186,6 +1186,8 @@ def main(args: Args) -> dict:
                 action = rng.uniform(low, high, size=(1, act_dim)).astype(np.float32)[0]
             else:
                 action = rl_policy(obs[None])[0]
+                if not np.isfinite(action).all():  # diverged weights: name the loss before the physics breaks on it
+                    stop_if_not_finite(sac.pop_stats(), global_step, checkpoint_path, checkpoint_step)
             next_obs, reward, terminated, truncated, _ = env.step(action)
             next_obs = next_obs.astype(np.float32)
             buffer.add(obs[None], next_obs[None], action[None], [reward], [terminated])  # truncated is not terminal

@@ -9,8 +9,11 @@ import ctypes
 import json
 import math
 import os
+import pickle
 import random
+import signal
 import sys
+import threading
 import time
 from dataclasses import asdict, dataclass
 from typing import Literal, Optional
@@ -49,6 +52,11 @@ class Args:
     """folder of the TensorBoard runs"""
     print_freq: int = 10_000
     """print a progress line every this many frames"""
+    checkpoint_freq: int = 100_000
+    """write the complete training state to `runs/<run>/checkpoint.pt` every this many frames, at the first generation
+    boundary past each multiple (0: never; SIGINT/SIGTERM write one anyway)"""
+    resume: Optional[str] = None
+    """continue the run of this checkpoint (a checkpoint.pt, or its run folder) in the same folder, with its arguments"""
 
     # Environment and DrQ
     env_id: str = "cartpole-swingup"
@@ -141,6 +149,9 @@ class Args:
     """distill (paper), distill-authors (authors' code), gaussian (Fig. 7(a) baseline), none (distillation only)"""
     mutation_scale: float = 0.1
     """mutation noise relative to |gradient| (distill*) or to |weight| (gaussian)"""
+    distill_noise: Literal["independent", "shared"] = "independent"
+    """noise z of teacher and student actions in distillation: independent (authors' code) or one z for both (then a
+    fresh copy of its own teacher has gradient 0 and is not mutated)"""
 
     # Evaluation
     eval_freq: int = 10_000
@@ -154,7 +165,7 @@ def validate_args(args: Args) -> None:
     sizes = dict(total_timesteps=1, buffer_size=1, batch_size=1, num_q=1, critic_hidden=1, critic_layers=1,
                  actor_hidden=1, var_history=2, episodes_per_member=1, distill_batch_size=1, eval_episodes=1,
                  policy_frequency=1, tournament_size=1, redq_subset=1, num_elites=1, learning_starts=-1, pop_size=0,
-                 distill_steps=0, eval_freq=0, threads=0, print_freq=0, action_repeat=0, frame_stack=1,
+                 distill_steps=0, eval_freq=0, threads=0, print_freq=0, checkpoint_freq=0, action_repeat=0, frame_stack=1,
                  image_size=16, feature_dim=1, num_augmentations=1)
     for name, least in sizes.items():
         if getattr(args, name) < least:
@@ -228,6 +239,8 @@ class DMCPixels:
         return np.concatenate(self.frames), {}
 
     def step(self, action):
+        if not np.isfinite(action).all():
+            fail("a policy's action is not finite (its weights diverged): lower the learning rates")
         reward = 0.0
         for _ in range(self.action_repeat):
             time_step = self.env.step(action)
@@ -419,6 +432,10 @@ class Actor(nn.Module):
         log_prob = log_prob - 2 * (math.log(2) - u - F.softplus(-2 * u)) - torch.log(self.action_scale)
         return action, log_prob.sum(-1), torch.tanh(mean) * self.action_scale + self.action_bias
 
+    def deterministic_action(self, features: torch.Tensor, members=None) -> torch.Tensor:
+        """tanh(mean) * scale + bias, drawing no noise (evaluation must not move the training random state)."""
+        return torch.tanh(self(features, members)[0]) * self.action_scale + self.action_bias
+
     def weight_matrices(self):
         """The weight matrices that mutation touches (biases are left alone, as in the authors' code)."""
         return [self.embed.weight, self.fc1.weight, self.fc2.weight, self.mean_head.weight, self.log_std_head.weight]
@@ -461,7 +478,7 @@ class FrameStackReplayBuffer:
         self.terminated = torch.zeros(capacity, device=device)  # DMC never terminates; kept for the shared target
         self.sigma_history = torch.zeros(capacity, history_len, device=device)
         self.sigma_count = torch.zeros(capacity, dtype=torch.long, device=device)
-        self.ptr, self.size, self.frame_ptr = 0, 0, 0
+        self.ptr, self.size, self.frame_ptr, self.frames_filled = 0, 0, 0, 0
         self.stream_stack: dict = {}  # the frame indices of each env's current observation
 
     def nbytes(self) -> int:
@@ -473,6 +490,7 @@ class FrameStackReplayBuffer:
         index = self.frame_ptr
         self.frames[index] = torch.as_tensor(frame)
         self.frame_ptr = (self.frame_ptr + 1) % self.frame_capacity
+        self.frames_filled = min(self.frames_filled + 1, self.frame_capacity)
         return index
 
     def add(self, obs, next_obs, actions, rewards, terminated, first, streams) -> torch.Tensor:
@@ -494,6 +512,21 @@ class FrameStackReplayBuffer:
         self.ptr = (self.ptr + len(obs)) % self.capacity
         self.size = min(self.size + len(obs), self.capacity)
         return idx.to(self.device)
+
+    FIELDS = ("obs_frames", "next_obs_frames", "actions", "rewards", "terminated", "sigma_history", "sigma_count")
+
+    def state_dict(self) -> dict:
+        """The filled part only (cloned: saving a slice would save the whole preallocated storage)."""
+        return {"ptr": self.ptr, "size": self.size, "frame_ptr": self.frame_ptr, "frames_filled": self.frames_filled,
+                "stream_stack": dict(self.stream_stack), "frames": self.frames[: self.frames_filled].clone(),
+                **{k: getattr(self, k)[: self.size].clone() for k in self.FIELDS}}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.frames[: state["frames_filled"]] = state["frames"]
+        for k in self.FIELDS:
+            getattr(self, k)[: state["size"]] = state[k].to(getattr(self, k).device)
+        self.ptr, self.size, self.frame_ptr = state["ptr"], state["size"], state["frame_ptr"]
+        self.frames_filled, self.stream_stack = state["frames_filled"], dict(state["stream_stack"])
 
     def stacked(self, frame_indices: torch.Tensor) -> torch.Tensor:
         """uint8 observations [n, stack*channels, h, w] from frame indices [n, stack]."""
@@ -657,6 +690,21 @@ class EnsembleDrQ:
         self.stat_sums = {}
         return out
 
+    def state_dict(self) -> dict:
+        modules = ("actor", "critic", "critic_target", "actor_optimizer", "critic_optimizer", "alpha_optimizer")
+        return {**{name: getattr(self, name).state_dict() for name in modules}, "log_alpha": self.log_alpha.detach(),
+                "num_updates": self.num_updates}
+
+    def load_state_dict(self, state: dict) -> None:
+        for name, value in state.items():
+            if name == "log_alpha":
+                with torch.no_grad():
+                    self.log_alpha.copy_(value)
+            elif name == "num_updates":
+                self.num_updates = value
+            else:
+                getattr(self, name).load_state_dict(value)
+
 
 # ---------------------------------------------------------------- population and distillation mutation
 class PerMemberAdam:
@@ -669,6 +717,13 @@ class PerMemberAdam:
         self.m = [torch.zeros_like(p) for p in self.params]
         self.v = [torch.zeros_like(p) for p in self.params]
         self.steps = torch.zeros(self.params[0].shape[0], device=self.params[0].device)
+
+    def state_dict(self) -> dict:
+        return {"m": self.m, "v": self.v, "steps": self.steps}
+
+    def load_state_dict(self, state: dict) -> None:
+        for mine, saved in zip(self.m + self.v + [self.steps], state["m"] + state["v"] + [state["steps"]]):
+            mine.copy_(saved)
 
     def reset(self, members) -> None:
         for m, v in zip(self.m, self.v):
@@ -720,12 +775,15 @@ def refill_population(population: Actor, rl_actor: Actor, elites, replaced, opti
 
 
 def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor: Actor,
-            buffer: FrameStackReplayBuffer, optimizer: PerMemberAdam, steps: int, batch_size: int, encode):
+            buffer: FrameStackReplayBuffer, optimizer: PerMemberAdam, steps: int, batch_size: int, encode,
+            noise: str = "independent"):
     """Distillation (paper, "Distillation Mutation"): `steps` Adam steps of every student on
     0.5 * mean((a_student - a_teacher)^2) over replay states, then one more batch whose gradient g is kept in
-    `population`'s .grad (no step) to steer the mutation. Teacher and student share one noise z per state, so the
-    loss is zero only when the two policies agree in mean and spread. All students are distilled in one batched
-    pass (their weights are disjoint slices, so the summed loss gives each its own gradient). The states are the
+    `population`'s .grad (no step) to steer the mutation. Teacher and student actions are reparameterised samples
+    with independent noise (authors' code), so a copy of its own teacher still gets a gradient; `noise="shared"`
+    uses one z per state for both, which makes the loss zero only when the two policies agree in mean and spread.
+    All students are distilled in one batched pass (their weights are disjoint slices, so the summed loss gives
+    each its own gradient). The states are the
     shared encoder's conv features of replayed observations (no augmentation), so only the heads learn.
     Returns the per-student loss of the first and of the last batch."""
     students_t = torch.as_tensor(students, device=buffer.device)
@@ -734,13 +792,14 @@ def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor:
     losses = []
     for step in range(steps + 1):
         states = encode(buffer.sample(n * batch_size)[0]).view(n, batch_size, -1)
-        noise = torch.randn(n, batch_size, rl_actor.action_scale.shape[0], device=buffer.device)
+        teacher_noise = torch.randn(n, batch_size, rl_actor.action_scale.shape[0], device=buffer.device)
+        student_noise = teacher_noise if noise == "shared" else torch.randn_like(teacher_noise)
         with torch.no_grad():
-            flat_states, flat_noise = states.view(1, n * batch_size, -1), noise.view(1, n * batch_size, -1)
-            rl_actions = rl_actor.sample(flat_states, flat_noise)[0].view_as(noise)
-            elite_actions = population.sample(flat_states, flat_noise, members=[elite])[0].view_as(noise)
+            flat_states, flat_noise = states.view(1, n * batch_size, -1), teacher_noise.view(1, n * batch_size, -1)
+            rl_actions = rl_actor.sample(flat_states, flat_noise)[0].view_as(teacher_noise)
+            elite_actions = population.sample(flat_states, flat_noise, members=[elite])[0].view_as(teacher_noise)
             teacher_actions = torch.where(elite_mask, elite_actions, rl_actions)
-        student_actions = population.sample(states, noise, members=students_t)[0]
+        student_actions = population.sample(states, student_noise, members=students_t)[0]
         loss = 0.5 * (student_actions - teacher_actions).pow(2).mean((1, 2))
         population.zero_grad(set_to_none=False)
         loss.sum().backward()
@@ -776,14 +835,16 @@ def mutate(population: Actor, students, mutation: str, scale: float) -> torch.Te
 
 
 # ---------------------------------------------------------------- rollouts, evaluation
-def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, on_step=None):
+def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, buffer=None, on_step=None):
     """Step all `envs` side by side until each has finished `episodes_per_env` episodes or `frame_budget` agent
     steps are spent, so that one batched forward picks every env's action: `policy(obs [n_envs, ...]) -> actions`.
-    `on_step(env_ids, obs, next_obs, actions, rewards, terminated, first)` sees every joint step of the active envs;
-    `first` marks the observations that open an episode (the frame-stack buffer stores their frame too).
+    Every joint step of the active envs goes into `buffer` when given, env i as frame stream i (Alg. 1 l.7-11; a
+    time-limit end is stored as not terminal; `first` marks the observations that open an episode, whose frame the
+    frame-stack buffer stores too), and to `on_step(env_ids, obs, next_obs, actions, rewards, terminated, first)`.
     Returns each env's finished episodes' returns (an env that the budget stopped before it finished any episode
-    gets its partial return) and the agent steps played."""
+    gets its partial return), the agent steps played, and each env's buffer rows."""
     n = len(envs)
+    rows = [[] for _ in range(n)]
     obs = np.stack([env.reset()[0] for env in envs])
     todo, first = np.full(n, episodes_per_env), np.ones(n, dtype=bool)
     running, returns, frames = np.zeros(n), [[] for _ in range(n)], 0
@@ -801,6 +862,11 @@ def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, on_step=N
             done[i] = terminated[i] or truncated
         frames += active.size
         running[active] += rewards[active]
+        if buffer is not None:
+            added = buffer.add(obs[active], next_obs[active], actions[active], rewards[active], terminated[active],
+                               first[active], active.tolist())
+            for i, row in zip(active, added):
+                rows[i].append(row)
         if on_step is not None:
             on_step(active, obs[active], next_obs[active], actions[active], rewards[active], terminated[active],
                     first[active])
@@ -814,7 +880,7 @@ def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, on_step=N
     for i in range(n):
         if not returns[i]:
             returns[i].append(running[i])
-    return returns, frames
+    return returns, frames, rows
 
 
 def actor_policy(actor: Actor, encode, device, deterministic: bool, members=None, one_member_per_env: bool = False):
@@ -825,8 +891,10 @@ def actor_policy(actor: Actor, encode, device, deterministic: bool, members=None
     def policy(obs):
         features = encode(torch.as_tensor(obs, device=device))
         features = features[:, None] if one_member_per_env else features[None]
-        action, _, mean_action = actor.sample(features, members=members)
-        chosen = mean_action if deterministic else action
+        if deterministic:
+            chosen = actor.deterministic_action(features, members)
+        else:
+            chosen = actor.sample(features, members=members)[0]
         return (chosen[:, 0] if one_member_per_env else chosen[0]).cpu().numpy()
 
     return policy
@@ -834,23 +902,145 @@ def actor_policy(actor: Actor, encode, device, deterministic: bool, members=None
 
 def evaluate(actor: Actor, encode, envs, device, members=None) -> float:
     """Mean return of deterministic episodes, one per evaluation env, played side by side."""
-    returns, _ = play_episodes(envs, actor_policy(actor, encode, device, deterministic=True, members=members))
+    returns, _, _ = play_episodes(envs, actor_policy(actor, encode, device, deterministic=True, members=members))
     return float(np.mean([r[0] for r in returns]))
 
 
+# ---------------------------------------------------------------- checkpoints: models, training state, resume
+SCRIPT = "erltd_drq_pixels.py"
+RESUME_SAFE_FLAGS = ("total_timesteps", "threads", "print_freq", "checkpoint_freq", "save_model")
+
+
+def read_checkpoint(path: str, flag: str) -> dict:
+    """torch.load with weights_only=True (a pickle that would run code is refused); every failure is one line."""
+    if os.path.isdir(path):
+        fail(f"{flag} {path} is a directory; give a checkpoint file" + (" or a run folder holding checkpoint.pt"
+                                                                         if flag == "--resume" else ""))
+    if not os.path.exists(path):
+        fail(f"{flag} {path}: no such file (--save-model writes erltd.pt, --checkpoint-freq checkpoint.pt)")
+    if os.path.getsize(path) == 0:
+        fail(f"{flag} {path} is empty (0 bytes): not a checkpoint")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        if "GLOBAL" in str(error):  # a class or function to call: what an attack or a foreign pickle holds
+            fail(f"{flag} {path} holds Python objects that would run code when loaded: refused (weights_only=True)")
+        fail(f"{flag} {path} is not a readable torch checkpoint (UnpicklingError): truncated, corrupt or another "
+             f"kind of file")
+    except Exception as error:  # zip or pickle errors of a truncated or foreign file
+        fail(f"{flag} {path} is not a readable torch checkpoint ({type(error).__name__}): truncated, corrupt or "
+             f"another kind of file")
+    script = ckpt.get("script") if isinstance(ckpt, dict) else None
+    if script != SCRIPT:
+        fail(f"{flag} {path} is a checkpoint of {script}: use that script" if isinstance(script, str) else
+             f"{flag} {path} is not a checkpoint of {SCRIPT}")
+    return ckpt
+
+
+def write_checkpoint(path: str, state: dict) -> None:
+    """Atomic: write a temporary file beside `path`, flush it to disk, then rename it over `path`. A kill during the
+    write leaves the previous checkpoint as it was."""
+    tmp = f"{path}.tmp"
+    with open(tmp, "wb") as f:
+        torch.save(state, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def model_state(drq: EnsembleDrQ, population: Optional[Actor], elite, obs_shape, act_dim, args: Args) -> dict:
+    """What --save-model writes; the training checkpoint holds it too."""
+    return {"script": SCRIPT, "args": asdict(args), "obs_shape": list(obs_shape), "act_dim": act_dim,
+            "elite_index": elite, "action_low": drq.actor.action_bias - drq.actor.action_scale,
+            "action_high": drq.actor.action_bias + drq.actor.action_scale,
+            "rl_actor": drq.actor.state_dict(), "critic": drq.critic.state_dict(),
+            "population": None if population is None else population.state_dict()}
+
+
 def save_checkpoint(path, drq: EnsembleDrQ, population: Optional[Actor], elite, obs_shape, act_dim, args: Args):
-    torch.save({"script": "erltd_drq_pixels.py", "args": asdict(args), "obs_shape": list(obs_shape), "act_dim": act_dim,
-                "elite_index": elite,
-                "action_low": drq.actor.action_bias - drq.actor.action_scale,
-                "action_high": drq.actor.action_bias + drq.actor.action_scale,
-                "rl_actor": drq.actor.state_dict(), "critic": drq.critic.state_dict(),
-                "population": None if population is None else population.state_dict()}, path)
+    write_checkpoint(path, model_state(drq, population, elite, obs_shape, act_dim, args))
+
+
+def task_random(env) -> np.random.RandomState:
+    """The DMC task's own random state (episode initialisation), under any wrapper."""
+    while not isinstance(env, DMCPixels):
+        env = env.env
+    return env.env.task.random
+
+
+def random_states(rng: np.random.Generator, envs) -> dict:
+    """Every random state a run draws from: python, numpy (global and the EA's Generator), torch CPU and CUDA, and
+    each DMC task's random state."""
+    as_lists = lambda state: (state[0], state[1].tolist(), *state[2:])
+    return {"python": random.getstate(), "numpy": as_lists(np.random.get_state()), "rng": rng.bit_generator.state,
+            "torch": torch.get_rng_state(), "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+            "envs": [as_lists(task_random(env).get_state()) for env in envs]}
+
+
+def set_random_states(states: dict, rng: np.random.Generator, envs) -> None:
+    as_arrays = lambda state: (state[0], np.array(state[1], dtype=np.uint32), *state[2:])
+    random.setstate(states["python"])
+    np.random.set_state(as_arrays(states["numpy"]))
+    rng.bit_generator.state = states["rng"]
+    torch.set_rng_state(states["torch"])
+    if states["cuda"] and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(states["cuda"])
+    for env, state in zip(envs, states["envs"]):
+        task_random(env).set_state(as_arrays(state))
+
+
+def resumed_args(given: Args) -> tuple:
+    """--resume: the checkpoint's arguments, except the flags of RESUME_SAFE_FLAGS given on the command line; any
+    other flag given with a value that differs from the run's is an error. Returns (args, checkpoint, its path)."""
+    path = os.path.join(given.resume, "checkpoint.pt") if os.path.isdir(given.resume) else given.resume
+    ckpt = read_checkpoint(path, "--resume")
+    if "counters" not in ckpt:
+        fail(f"--resume {path} is a --save-model file (weights only); resume from a run's checkpoint.pt")
+    defaults, saved = asdict(Args()), {**asdict(Args()), **ckpt["args"]}
+    for name, value in asdict(given).items():
+        if name not in RESUME_SAFE_FLAGS + ("resume", "exp_name") and value != defaults[name] and value != saved[name]:
+            fail(f"--resume: --{name.replace('_', '-')} {value} differs from the run's {saved[name]}; when resuming "
+                 f"only --{', --'.join(f.replace('_', '-') for f in RESUME_SAFE_FLAGS)} may change")
+    saved.update({name: getattr(given, name) for name in RESUME_SAFE_FLAGS if getattr(given, name) != defaults[name]})
+    saved["resume"] = given.resume
+    return Args(**saved), ckpt, path
+
+
+class StopRequest:
+    """SIGINT / SIGTERM set `signum`; the loop then finishes its current update, writes a checkpoint and exits with
+    128 + signum (130 / 143). A second signal exits at once."""
+
+    def __init__(self):
+        self.signum, self.previous = None, {}
+        if threading.current_thread() is threading.main_thread():
+            self.previous = {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def __call__(self, signum, frame):
+        if self.signum is not None:
+            print(f"{signal.Signals(signum).name} again: exiting at once, no checkpoint", file=sys.stderr, flush=True)
+            os._exit(128 + signum)
+        self.signum = signum
+
+    def restore(self) -> None:
+        for s, handler in self.previous.items():
+            signal.signal(s, handler)
+
+
+def strict_json(value):
+    """JSON has no NaN or infinity: they become null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    return value
 
 
 def load_checkpoint(path, device="cpu"):
     """Load a --save-model checkpoint safely (weights_only=True); returns (rl_actor, elite_actor or None, critic
     with the encoder, the run's arguments as a dict)."""
-    ckpt = torch.load(path, map_location=device, weights_only=True)
+    ckpt = read_checkpoint(path, "checkpoint")
     args = ckpt["args"]
     critic = EnsembleCritic(args["num_q"], ckpt["obs_shape"], ckpt["act_dim"], args["critic_hidden"],
                             args["critic_layers"], args["feature_dim"]).to(device)
@@ -868,11 +1058,116 @@ def load_checkpoint(path, device="cpu"):
     return rl_actor, elite, critic, args
 
 
+# ---------------------------------------------------------------- one generation of the population
+@dataclass
+class Generation:
+    """What one generation did, for logging and for the tests of its wiring (`steps`: agent steps played)."""
+    steps: int
+    returns: list
+    fitness: np.ndarray
+    q_fitness: bool
+    elites: list
+    survivors: list
+    replaced: list
+    sources: list
+    students: list
+    teacher_is_elite: np.ndarray
+    distill_loss_first: Optional[torch.Tensor]
+    distill_loss_last: Optional[torch.Tensor]
+    mutation_size: torch.Tensor
+
+
+def run_generation(args: Args, population: Actor, drq: EnsembleDrQ, buffer: FrameStackReplayBuffer,
+                   distill_optimizer: PerMemberAdam, pop_envs, rng: np.random.Generator, step_budget: int,
+                   device) -> Generation:
+    """Steps (a)-(d) of one generation; the caller counts its frames (agent steps times the action repeat) and
+    pays its agent steps in DrQ updates (step (f))."""
+    # (a) every member plays its episodes with sampled actions; their frames go into the shared buffer (l.7-11)
+    member_policy = actor_policy(population, drq.encode, device, deterministic=False, one_member_per_env=True)
+    returns, steps, rows = play_episodes(pop_envs, member_policy, args.episodes_per_member, step_budget, buffer)
+    # (b) fitness: mean return, plus (with probability q_fitness_prob) the mean ensemble Q of the member's (s, a),
+    # the paper's "both evaluation methods simultaneously" (Alg. 1 l.23)
+    fitness = np.array([np.mean(r) for r in returns])
+    q_fitness = bool(rng.random() < args.q_fitness_prob)
+    if q_fitness:
+        with torch.no_grad():
+            for member, member_rows in enumerate(rows):
+                if member_rows:
+                    q = torch.cat([drq.critic(buffer.stacked(buffer.obs_frames[chunk.cpu()]), buffer.actions[chunk])
+                                   for chunk in torch.stack(member_rows).split(256)], 1)
+                    fitness[member] += float(q.mean())
+    # (c) rank, keep the elites, tournament selection, refill with copies of elite and RL actor (l.24-25)
+    elites, survivors, replaced = select_next_generation(fitness, args.num_elites, args.tournament_size, rng)
+    sources = refill_population(population, drq.actor, elites, replaced, distill_optimizer)
+    # (d) distillation mutation of every member except the elites (l.26): teacher = elite w.p. teacher_elite_prob
+    students = survivors + replaced
+    teacher_is_elite = rng.random(len(students)) < args.teacher_elite_prob
+    first_loss = last_loss = None
+    if args.mutation != "gaussian":
+        first_loss, last_loss = distill(population, students, teacher_is_elite, elites[0], drq.actor, buffer,
+                                        distill_optimizer, args.distill_steps, args.distill_batch_size, drq.encode,
+                                        args.distill_noise)
+    mutation_size = mutate(population, students, args.mutation, args.mutation_scale)
+    return Generation(steps, returns, fitness, q_fitness, elites, survivors, replaced, sources, students,
+                      teacher_is_elite, first_loss, last_loss, mutation_size)
+
+
+def log_generation(writer: SummaryWriter, gen: Generation, generation: int, global_step: int) -> dict:
+    scalars = {"ea/fitness_max": gen.fitness.max(), "ea/fitness_mean": gen.fitness.mean(),
+               "ea/return_max": max(np.mean(r) for r in gen.returns), "ea/q_fitness": gen.q_fitness,
+               "ea/mutation_size": gen.mutation_size.mean(), "ea/mutation_size_min": gen.mutation_size.min(),
+               "ea/generation": generation}
+    if gen.distill_loss_last is not None:
+        scalars.update({"ea/distill_loss": gen.distill_loss_last.mean(), "ea/teacher_is_rl": np.mean(~gen.teacher_is_elite),
+                        "ea/distill_loss_before": gen.distill_loss_first.mean()})
+    scalars = {key: float(value) for key, value in scalars.items()}
+    for key, value in scalars.items():
+        writer.add_scalar(key, value, global_step)
+    return scalars
+
+
+GUARDED_LOSSES = ("losses/qf_loss", "losses/actor_loss", "losses/alpha_loss", "losses/alpha", "ea/distill_loss")
+
+
+def stop_if_not_finite(scalars: dict, frame: int, checkpoint_path: str, checkpoint_step) -> None:
+    """The NaN guard: a non-finite loss or temperature ends the run in one line; the last checkpoint stays good."""
+    for name in GUARDED_LOSSES:
+        if name in scalars and not math.isfinite(scalars[name]):
+            kept = "no checkpoint was written yet" if checkpoint_step is None else \
+                f"the last good checkpoint is {checkpoint_path} (frame {checkpoint_step})"
+            fail(f"{name} is {scalars[name]} by frame {frame}: run stopped; {kept}; lower the learning rates "
+                 f"or check the environment's rewards")
+
+
+def unique_run_name(log_dir: str, base: str) -> str:
+    """`base`, or `base-1`, `base-2`, ... : the first that no other run (of this or another process) has taken."""
+    for k in range(10_000):
+        name = base if k == 0 else f"{base}-{k}"
+        try:
+            os.makedirs(os.path.join(log_dir, name))
+            return name
+        except FileExistsError:
+            continue
+    fail(f"cannot find a free run name {base}-N under --log-dir {log_dir}")
+
+
 # ---------------------------------------------------------------- training loop
+COUNTERS = ("global_step", "rl_frames", "pop_frames_total", "generation", "elite", "owed_updates", "owed_batch",
+            "next_eval", "next_print", "next_checkpoint", "checkpoint_step", "eval_history", "last_eval")
+
+
 def main(args: Args) -> dict:
     validate_args(args)
     parse_env_id(args.env_id)
-    run_name = f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    ckpt = None
+    if args.resume:  # the checkpoint's arguments and run folder
+        args, ckpt, checkpoint_path = resumed_args(args)
+        run_dir = os.path.dirname(os.path.abspath(checkpoint_path))
+        run_name = os.path.basename(run_dir)
+    else:
+        run_name = unique_run_name(args.log_dir, f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}")
+        run_dir = os.path.join(args.log_dir, run_name)
+        checkpoint_path = os.path.join(run_dir, "checkpoint.pt")
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
@@ -889,18 +1184,19 @@ def main(args: Args) -> dict:
     obs_shape, act_dim = env.reset()[0].shape, env.action_low.shape[0]
     low, high = env.action_low, env.action_high
     learning_starts = 1000 * repeat if args.learning_starts < 0 else args.learning_starts
+    if learning_starts >= args.total_timesteps:
+        print(f"note: --learning-starts {learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
+              f"plays random actions only (one update at most, at its last frame)", flush=True)
     pop_envs = [make_env(args, args.seed + 1 + i) for i in range(args.pop_size)]
     video_dir = f"videos/{run_name}" if args.capture_video else None
     eval_envs = [make_env(args, args.seed + 10_000 + j, video_dir if j == 0 else None)
                  for j in range(args.eval_episodes)]
+    all_envs = [env, *pop_envs, *eval_envs]
 
-    writer = SummaryWriter(f"{args.log_dir}/{run_name}")
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
     buffer = FrameStackReplayBuffer(args.buffer_size, (3, args.image_size, args.image_size), args.frame_stack,
                                     act_dim, args.var_history, device, env.episode_frames)  # Alg. 1 l.5
     print(f"replay buffer: {buffer.nbytes():,} bytes ({buffer.nbytes() / 2 ** 30:.2f} GiB) for {args.buffer_size} "
           f"transitions ({buffer.frame_capacity} frames); action repeat {repeat}", flush=True)
-    writer.add_scalar("charts/buffer_bytes", buffer.nbytes(), 0)
     drq = EnsembleDrQ(obs_shape, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
     encode = drq.encode
     population, distill_optimizer, elite = None, None, None
@@ -908,147 +1204,152 @@ def main(args: Args) -> dict:
         population = Actor(args.pop_size, drq.critic.encoder.out_dim, act_dim, args.actor_hidden, low, high,
                            args.feature_dim).to(device)
         distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
+    rl_policy = actor_policy(drq.actor, encode, device, deterministic=False)
 
-    global_step, rl_frames, pop_frames_total, generation = 0, 0, 0, 0
-    next_eval = args.eval_freq or math.inf
-    next_print = args.print_freq or math.inf
-    start_time, learning_start_time, learning_start_step = time.time(), None, None
-    last_print = [0, start_time]  # frame and time of the last progress line
-    eval_history, last_eval = [], float("nan")
-    episode_return, episode_length = 0.0, 0
+    global_step, rl_frames, pop_frames_total, generation, elite, owed_updates, owed_batch = 0, 0, 0, 0, None, 0, 0
+    next_eval, next_print = args.eval_freq or math.inf, args.print_freq or math.inf
+    next_checkpoint, checkpoint_step, eval_history, last_eval = args.checkpoint_freq or math.inf, None, [], math.nan
+    if ckpt is not None:  # --resume: every piece of the training state as it was at the checkpoint
+        drq.load_state_dict(ckpt["drq"])
+        buffer.load_state_dict(ckpt["buffer"])
+        if population is not None:
+            population.load_state_dict(ckpt["population"])
+            distill_optimizer.load_state_dict(ckpt["distill_optimizer"])
+        set_random_states(ckpt["random_states"], rng, all_envs)
+        (global_step, rl_frames, pop_frames_total, generation, elite, owed_updates, owed_batch, next_eval,
+         next_print, next_checkpoint, checkpoint_step, eval_history, last_eval) = (ckpt["counters"][k] for k in COUNTERS)
+        print(f"resumed {run_name} at frame {global_step}", flush=True)
+    writer = SummaryWriter(run_dir, purge_step=global_step if ckpt is not None else None)  # no duplicate steps
+    if ckpt is None:
+        writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+        writer.add_scalar("charts/buffer_bytes", buffer.nbytes(), 0)
+    start_time, learning_start_time, learning_start_step, last_print = time.time(), None, None, (global_step, time.time())
 
-    def run_evaluation():
-        nonlocal last_eval
-        rl_return = evaluate(drq.actor, encode, eval_envs, device)
-        writer.add_scalar("eval/rl_return", rl_return, global_step)
-        best = rl_return
-        record = {"frames": global_step, "rl_return": rl_return}
-        if elite is not None:
-            elite_return = evaluate(population, encode, eval_envs, device, members=[elite])
-            writer.add_scalar("eval/elite_return", elite_return, global_step)
-            writer.add_scalar("eval/elite_beats_rl", float(elite_return > rl_return), global_step)
-            best = max(best, elite_return)
-            record["elite_return"] = elite_return
-        writer.add_scalar("eval/return", best, global_step)  # the max, as ERL-Re2 reports
-        record["return"] = last_eval = best
-        eval_history.append(record)
-
-    def count_frames(n):
-        """Every agent step passes here with its env frames: budget, evaluations and progress are counted in it."""
-        nonlocal global_step, next_eval, next_print, learning_start_time, learning_start_step
-        global_step += n
+    def evaluate_and_report(final: bool = False) -> None:
+        """Evaluation and the progress line, whichever is due at `global_step` (the evaluation at the end)."""
+        nonlocal next_eval, next_print, learning_start_time, learning_start_step, last_eval, last_print
         if learning_start_time is None and global_step >= learning_starts:
             learning_start_time, learning_start_step = time.time(), global_step
-        if global_step >= next_eval:
-            run_evaluation()
-            next_eval += args.eval_freq
-        if global_step >= next_print:  # frames/s and ETA from the last print on: the random phase is much faster
-            now = time.time()
-            fps = (global_step - last_print[0]) / max(now - last_print[1], 1e-9)
-            eta = (args.total_timesteps - global_step) / max(fps, 1e-9)
+        if global_step >= next_eval or (final and (not eval_history or eval_history[-1]["frames"] != global_step)):
+            record = {"frames": global_step, "rl_return": evaluate(drq.actor, encode, eval_envs, device)}
+            if elite is not None:
+                record["elite_return"] = evaluate(population, encode, eval_envs, device, members=[elite])
+                writer.add_scalar("eval/elite_return", record["elite_return"], global_step)
+                writer.add_scalar("eval/elite_beats_rl", float(record["elite_return"] > record["rl_return"]),
+                                  global_step)
+            record["return"] = last_eval = max(record["rl_return"], record.get("elite_return", -math.inf))
+            writer.add_scalar("eval/rl_return", record["rl_return"], global_step)
+            writer.add_scalar("eval/return", record["return"], global_step)  # the max, as ERL-Re2 reports
+            eval_history.append(record)
+            while next_eval <= global_step:
+                next_eval += args.eval_freq
+        if global_step >= next_print:  # ETA from the learning phase's speed: the random phase is much faster
+            if learning_start_time is None or global_step == learning_start_step:
+                eta = "after the random phase"
+            else:
+                seconds = (args.total_timesteps - global_step) * (time.time() - learning_start_time) / (
+                    global_step - learning_start_step)
+                eta = f"{int(seconds // 3600)}h{int(seconds % 3600 // 60):02d}m{int(seconds % 60):02d}s"
+            fps = (global_step - last_print[0]) / max(time.time() - last_print[1], 1e-9)  # since the previous line
+            last_print = (global_step, time.time())
             print(f"frames {global_step}/{args.total_timesteps} | {fps:.0f} frames/s | last eval {last_eval:.1f} | "
-                  f"ETA {int(eta // 3600)}h{int(eta % 3600 // 60):02d}m{int(eta % 60):02d}s", flush=True)
-            next_print += args.print_freq
-            last_print[:] = [global_step, now]
+                  f"ETA {eta}", flush=True)
+            while next_print <= global_step:
+                next_print += args.print_freq
 
-    def store_rl_step(ids, obs, next_obs, actions, rewards, terminated, first):
-        """Alg. 1 l.7-11 for the RL actor, then one DrQ update per agent step once learning has started."""
-        nonlocal rl_frames, episode_return, episode_length
-        buffer.add(obs, next_obs, actions, rewards, terminated, first, [-1])
-        rl_frames += repeat
-        episode_return, episode_length = episode_return + float(rewards[0]), episode_length + 1
-        count_frames(repeat)
-        if global_step >= learning_starts:
-            drq.update(args.batch_size)
+    stop = StopRequest()
+    while True:
+        # ---- (f) the updates that the last generation's agent steps pay for, with the dynamic batch size. At the
+        # top of the loop, so that a run resumed from a checkpoint written on a signal pays what it still owed.
+        while owed_updates and stop.signum is None:
+            drq.update(owed_batch)
+            owed_updates -= 1
+        if drq.stat_sums:
+            stats = drq.pop_stats()
+            for key, value in stats.items():
+                writer.add_scalar(key, value, global_step)
+            writer.add_scalar("charts/dynamic_batch_size", owed_batch, global_step)
+            stop_if_not_finite(stats, global_step, checkpoint_path, checkpoint_step)
+        if global_step:
+            writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
 
-    rl_policy = actor_policy(drq.actor, encode, device, deterministic=False)
-    random_policy = lambda obs: rng.uniform(low, high, size=(len(obs), act_dim)).astype(np.float32)
+        # ---- a generation boundary, no episode half played: checkpoint when due, asked to stop, or at the end (so
+        # that a larger --total-timesteps can extend the run), then stop or end
+        at_end = global_step >= args.total_timesteps and args.checkpoint_freq > 0
+        if stop.signum is not None or next_checkpoint <= global_step or at_end:
+            while next_checkpoint <= global_step:
+                next_checkpoint += args.checkpoint_freq
+            checkpoint_step = global_step
+            counters = dict(zip(COUNTERS, (global_step, rl_frames, pop_frames_total, generation, elite, owed_updates,
+                                           owed_batch, next_eval, next_print, next_checkpoint, checkpoint_step,
+                                           eval_history, last_eval)))
+            write_checkpoint(checkpoint_path, {
+                **model_state(drq, population, elite, obs_shape, act_dim, args), "counters": counters,
+                "drq": drq.state_dict(), "buffer": buffer.state_dict(), "random_states": random_states(rng, all_envs),
+                "distill_optimizer": None if population is None else distill_optimizer.state_dict()})
+            print(f"checkpoint at frame {global_step}: {checkpoint_path} ({os.path.getsize(checkpoint_path):,} bytes)",
+                  flush=True)
+        if stop.signum is not None:
+            print(f"interrupted at frame {global_step}; resume with: python {SCRIPT} --resume {run_dir}",
+                  file=sys.stderr, flush=True)
+            writer.close()
+            stop.restore()
+            sys.exit(128 + stop.signum)
+        if global_step >= args.total_timesteps:
+            break
 
-    while global_step < args.total_timesteps:
+        # ---- (a)-(d) one generation of the population, once the random phase is over
         pop_steps = 0
         if population is not None and global_step >= learning_starts:
-            # (a) every member plays its episodes; their frames go into the shared buffer (Alg. 1 l.7-11)
-            member_rows = [[] for _ in range(args.pop_size)]
+            gen = run_generation(args, population, drq, buffer, distill_optimizer, pop_envs, rng,
+                                 math.ceil((args.total_timesteps - global_step) / repeat), device)
+            elite, pop_steps, generation = gen.elites[0], gen.steps, generation + 1
+            global_step, pop_frames_total = global_step + gen.steps * repeat, pop_frames_total + gen.steps * repeat
+            stop_if_not_finite(log_generation(writer, gen, generation, global_step), global_step, checkpoint_path,
+                               checkpoint_step)
+            evaluate_and_report()
 
-            def store_population_step(ids, obs, next_obs, actions, rewards, terminated, first):
-                rows = buffer.add(obs, next_obs, actions, rewards, terminated, first, ids.tolist())
-                for member, row in zip(ids, rows):
-                    member_rows[member].append(row)
-                count_frames(len(ids) * repeat)
-
-            budget = math.ceil((args.total_timesteps - global_step) / repeat)
-            returns, pop_steps = play_episodes(
-                pop_envs, actor_policy(population, encode, device, deterministic=False, one_member_per_env=True),
-                args.episodes_per_member, budget, store_population_step)
-            pop_frames_total += pop_steps * repeat
-            # (b) fitness: mean return, plus (with probability q_fitness_prob) the mean ensemble Q of the members'
-            # (s, a), the paper's "both evaluation methods simultaneously" (Alg. 1 l.23)
-            fitness = np.array([np.mean(r) for r in returns])
-            q_fitness = rng.random() < args.q_fitness_prob
-            if q_fitness:
-                with torch.no_grad():
-                    for member, rows in enumerate(member_rows):
-                        if rows:
-                            rows = torch.stack(rows)
-                            q = torch.cat([drq.critic(buffer.stacked(buffer.obs_frames[chunk.cpu()]), buffer.actions[chunk])
-                                           for chunk in rows.split(256)], 1)
-                            fitness[member] += float(q.mean())
-            # (c) rank, keep the elite, select survivors, refill with copies of elite and RL actor (l.24-25)
-            elites, survivors, replaced = select_next_generation(fitness, args.num_elites, args.tournament_size, rng)
-            elite = elites[0]
-            refill_population(population, drq.actor, elites, replaced, distill_optimizer)
-            # (d) distillation mutation of every member except the kept elites (l.26)
-            students = survivors + replaced
-            teacher_is_elite = rng.random(len(students)) < args.teacher_elite_prob
-            if args.mutation != "gaussian":
-                first_loss, last_loss = distill(population, students, teacher_is_elite, elite, drq.actor, buffer,
-                                                distill_optimizer, args.distill_steps, args.distill_batch_size, encode)
-                writer.add_scalar("ea/distill_loss", float(last_loss.mean()), global_step)
-                writer.add_scalar("ea/distill_loss_before", float(first_loss.mean()), global_step)
-                writer.add_scalar("ea/teacher_is_rl", float(np.mean(~teacher_is_elite)), global_step)
-            mutation_size = mutate(population, students, args.mutation, args.mutation_scale)
-            generation += 1
-            writer.add_scalar("ea/mutation_size", float(mutation_size.mean()), global_step)
-            writer.add_scalar("ea/fitness_max", float(fitness.max()), global_step)
-            writer.add_scalar("ea/fitness_mean", float(fitness.mean()), global_step)
-            writer.add_scalar("ea/return_max", float(max(np.mean(r) for r in returns)), global_step)
-            writer.add_scalar("ea/q_fitness", float(q_fitness), global_step)
-            writer.add_scalar("ea/generation", generation, global_step)
-
-        # (e) the RL actor plays one episode, one DrQ update (batch `batch_size`) per agent step (Alg. 1 l.12-22)
-        episode_return, episode_length = 0.0, 0
-        play_episodes([env], lambda obs: (random_policy if global_step < learning_starts else rl_policy)(obs),
-                      frame_budget=math.ceil((args.total_timesteps - global_step) / repeat), on_step=store_rl_step)
-        if episode_length:
+        # ---- (e) the RL actor plays one episode, one DrQ update (batch `batch_size`) per agent step (Alg. 1 l.7-22)
+        obs, first = env.reset()[0], True
+        episode_return, episode_length, done = 0.0, 0, False
+        while not done and global_step < args.total_timesteps and stop.signum is None:
+            if global_step < learning_starts:  # uniform random actions before learning starts
+                action = rng.uniform(low, high, size=(1, act_dim)).astype(np.float32)[0]
+            else:
+                action = rl_policy(obs[None])[0]
+                if not np.isfinite(action).all():  # diverged weights: name the loss before the physics breaks on it
+                    stop_if_not_finite(drq.pop_stats(), global_step, checkpoint_path, checkpoint_step)
+            next_obs, reward, terminated, truncated, _ = env.step(action)
+            buffer.add(obs[None], next_obs[None], action[None], [reward], [terminated], [first], [-1])  # stream -1
+            global_step, rl_frames, first = global_step + repeat, rl_frames + repeat, False
+            episode_return, episode_length = episode_return + float(reward), episode_length + 1
+            evaluate_and_report()
+            if global_step >= learning_starts:
+                drq.update(args.batch_size)
+            obs, done = next_obs, terminated or truncated
+        if episode_length and done:
             writer.add_scalar("charts/episodic_return", episode_return, global_step)
             writer.add_scalar("charts/episodic_length", episode_length, global_step)
-        # (f) as many more updates as the population played agent steps, with the dynamic batch size
-        batch = dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch \
+        owed_updates = pop_steps  # paid at the top of the loop, step (f)
+        owed_batch = dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch \
             else args.batch_size
-        for _ in range(pop_steps):
-            drq.update(batch)
-        if drq.stat_sums:
-            for key, value in drq.pop_stats().items():
-                writer.add_scalar(key, value, global_step)
-            writer.add_scalar("charts/dynamic_batch_size", batch, global_step)
-        writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
 
+    stop.restore()
     learning_sps = None
     if learning_start_time is not None and global_step > learning_start_step:
         learning_sps = (global_step - learning_start_step) / (time.time() - learning_start_time)
-    if not eval_history or eval_history[-1]["frames"] != global_step:
-        run_evaluation()
+    evaluate_and_report(final=True)
     summary = {"frames": global_step, "rl_frames": rl_frames, "population_frames": pop_frames_total,
                "generations": generation, "updates": drq.num_updates, "learning_sps": learning_sps,
                "final_return": last_eval, "eval_history": eval_history, "run_name": run_name,
                "action_repeat": repeat, "buffer_bytes": buffer.nbytes()}
     if args.save_model:
-        path = f"{args.log_dir}/{run_name}/erltd.pt"
+        path = os.path.join(run_dir, "erltd.pt")
         save_checkpoint(path, drq, population, elite, obs_shape, act_dim, args)
         summary["model_path"] = path
         print(f"model saved to {path}")
-    print("summary " + json.dumps(summary), flush=True)
-    for e in [env, *pop_envs, *eval_envs]:
+    print("summary " + json.dumps(strict_json(summary), allow_nan=False), flush=True)
+    for e in all_envs:
         e.close()
     writer.close()
     return summary

@@ -872,7 +872,7 @@ def test_non_finite_losses_stop_the_run_in_one_line_and_keep_the_last_good_check
     path = ours[0].split("the last good checkpoint is ")[1].split(" (frame")[0]
     ckpt = erl.read_checkpoint(path, "--resume")
     assert all(torch.isfinite(v).all() for v in ckpt["critic"].values())
-    assert ckpt["counters"]["global_step"] <= 400 < int(ours[0].split("by frame ")[1].split(":")[0])
+    assert ckpt["counters"]["global_step"] <= int(ours[0].split("by frame ")[1].split(":")[0])
 
 
 def test_the_summary_is_strict_json():

@@ -136,3 +136,96 @@ def test_bad_input_exits_with_one_line(flags, message):
 def test_unusable_opengl_says_what_to_install_or_set():
     assert_one_line_error("erltd_drq_pixels.py", ["--total-timesteps", "100"], "set MUJOCO_GL=egl or osmesa",
                           MUJOCO_GL="nonsense")
+
+
+# ---------------------------------------------------------------- long runs: checkpoints, resume, signals, NaN guard
+import glob  # noqa: E402
+import json  # noqa: E402
+import signal  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+PIXEL_SCRIPT = os.path.join(ROOT, "erltd_drq_pixels.py")
+TINY_PIXEL_FLAGS = ["--env-id", "cartpole-swingup", "--total-timesteps", "3200", "--learning-starts", "800",
+                    "--image-size", "48", "--batch-size", "8", "--buffer-size", "1000", "--actor-hidden", "16",
+                    "--critic-hidden", "16", "--feature-dim", "8", "--num-q", "3", "--pop-size", "2",
+                    "--distill-steps", "1", "--distill-batch-size", "4", "--eval-freq", "800", "--eval-episodes", "1",
+                    "--print-freq", "0", "--fast-render", "--threads", "1", "--no-cuda", "--save-model"]
+
+
+def pixel_script(*flags):
+    return subprocess.Popen([sys.executable, "-W", "ignore", PIXEL_SCRIPT, *flags], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=ROOT)
+
+
+def summary_line(stdout):
+    return json.loads(next(l for l in stdout.splitlines() if l.startswith("summary "))[len("summary "):])
+
+
+def test_a_pixel_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_as_the_uninterrupted_run(tmp_path):
+    whole = pixel_script(*TINY_PIXEL_FLAGS, "--checkpoint-freq", "1000", "--log-dir", str(tmp_path / "whole"))
+    out, err = whole.communicate(timeout=600)
+    assert whole.returncode == 0, err
+    assert "checkpoint at frame " in out and " bytes)" in out  # the checkpoint's size is printed
+    reference = summary_line(out)
+    killed = pixel_script(*TINY_PIXEL_FLAGS, "--checkpoint-freq", "1000", "--log-dir", str(tmp_path / "killed"))
+    found = []
+    while not found:
+        found = glob.glob(str(tmp_path / "killed" / "*" / "checkpoint.pt"))
+        assert killed.poll() is None, "the run ended before its first checkpoint"
+        time.sleep(0.01)
+    killed.send_signal(signal.SIGKILL)
+    killed.wait()
+    resumed = pixel_script("--resume", os.path.dirname(found[0]))
+    out, err = resumed.communicate(timeout=600)
+    assert resumed.returncode == 0, err
+    summary = summary_line(out)
+    assert summary["eval_history"] == reference["eval_history"] and summary["updates"] == reference["updates"]
+    mine = torch.load(summary["model_path"], weights_only=True)
+    theirs = torch.load(reference["model_path"], weights_only=True)
+    for part in ("rl_actor", "critic", "population"):
+        assert all(torch.equal(mine[part][k], theirs[part][k]) for k in theirs[part]), part
+
+
+def test_sigterm_checkpoints_a_pixel_run_and_it_resumes(tmp_path):
+    proc = pixel_script(*TINY_PIXEL_FLAGS, "--total-timesteps", "200000", "--checkpoint-freq", "0", "--eval-freq",
+                        "0", "--log-dir", str(tmp_path))
+    while not glob.glob(str(tmp_path / "*" / "events.*")):
+        time.sleep(0.05)
+    time.sleep(8)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=120)
+    lines = [l for l in err.splitlines() if l.strip()]
+    assert proc.returncode == 143 and "Traceback" not in err and len(lines) == 1, err
+    assert lines[0].startswith("interrupted at frame ") and "python erltd_drq_pixels.py --resume " in lines[0]
+    run_dir = lines[0].split("--resume ")[1]
+    frame = pixels.read_checkpoint(os.path.join(run_dir, "checkpoint.pt"), "--resume")["counters"]["global_step"]
+    resumed = pixel_script("--resume", run_dir, "--total-timesteps", str(frame + 400))
+    out, err = resumed.communicate(timeout=600)
+    assert resumed.returncode == 0, err
+    assert summary_line(out)["frames"] >= frame + 400
+
+
+def test_non_finite_pixel_losses_stop_the_run_in_one_line(tmp_path):
+    proc = pixel_script(*TINY_PIXEL_FLAGS, "--q-lr", "1e30", "--policy-lr", "1e30", "--log-dir", str(tmp_path))
+    out, err = proc.communicate(timeout=600)
+    lines = [l for l in err.splitlines() if l.strip()]
+    assert proc.returncode != 0 and "Traceback" not in err and len(lines) == 1, err
+    assert "losses/" in lines[0] and "by frame" in lines[0] and "summary " not in out
+
+
+@pytest.mark.parametrize("kind, message", [("empty", "is empty"), ("garbage", "not a readable torch checkpoint"),
+                                           ("state", "is a checkpoint of erltd_continuous.py"),
+                                           ("foreign", "is not a checkpoint of erltd_drq_pixels.py")])
+def test_pixel_checkpoint_errors_are_one_line(tmp_path, kind, message):
+    path = tmp_path / "checkpoint.pt"
+    if kind == "empty":
+        path.write_bytes(b"")
+    elif kind == "garbage":
+        path.write_bytes(b"no checkpoint\n" * 50)
+    elif kind == "state":
+        torch.save({"script": "erltd_continuous.py", "weights": torch.randn(3)}, path)
+    else:
+        torch.save({"weights": torch.randn(3)}, path)
+    assert_one_line_error("erltd_drq_pixels.py", ["--resume", str(path)], message)
