@@ -518,7 +518,9 @@ class FrameStackReplayBuffer:
     def state_dict(self) -> dict:
         """The filled part only (cloned: saving a slice would save the whole preallocated storage)."""
         return {"ptr": self.ptr, "size": self.size, "frame_ptr": self.frame_ptr, "frames_filled": self.frames_filled,
-                "stream_stack": dict(self.stream_stack), "frames": self.frames[: self.frames_filled].clone(),
+                "stream_stack": dict(self.stream_stack),  # a full ring is saved as it is (no 2 GB copy)
+                "frames": self.frames if self.frames_filled == self.frame_capacity else
+                self.frames[: self.frames_filled].clone(),
                 **{k: getattr(self, k)[: self.size].clone() for k in self.FIELDS}}
 
     def load_state_dict(self, state: dict) -> None:

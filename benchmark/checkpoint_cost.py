@@ -3,6 +3,10 @@
 dimensions), written three times each with the script's own atomic `write_checkpoint`.
 
     python benchmark/checkpoint_cost.py --filled 100000 1000000
+    python benchmark/checkpoint_cost.py --pixels --filled 100000   # erltd_drq_pixels.py: 84x84 RGB, stack 3
+
+With --pixels: erltd_drq_pixels.py's checkpoint at its defaults (K = 4 critic heads of 1024 x 2 on the shared
+encoder, population 5), the frame ring filled to its capacity with random frames of cartpole's episode length.
 """
 import argparse
 import os
@@ -15,6 +19,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import erltd_continuous as erl  # noqa: E402
+import erltd_drq_pixels as pixels  # noqa: E402
 
 
 def main():
@@ -22,7 +27,10 @@ def main():
     parser.add_argument("--filled", nargs="+", type=int, default=[100_000, 1_000_000])
     parser.add_argument("--obs-dim", type=int, default=11)
     parser.add_argument("--act-dim", type=int, default=3)
+    parser.add_argument("--pixels", action="store_true")
     args = parser.parse_args()
+    if args.pixels:
+        return pixel_cost(args.filled)
     torch.set_num_threads(1)
     config, obs_dim, act_dim, cpu = erl.Args(), args.obs_dim, args.act_dim, torch.device("cpu")
     low, high = -np.ones(act_dim), np.ones(act_dim)
@@ -44,6 +52,33 @@ def main():
             seconds.append(time.perf_counter() - start)
         print(f"{filled} transitions: {os.path.getsize(path) / 2 ** 20:.1f} MiB, written in "
               f"{min(seconds):.2f}-{max(seconds):.2f} s", flush=True)
+        os.remove(path)
+
+
+def pixel_cost(filled_counts):
+    torch.set_num_threads(1)
+    config, act_dim, cpu = pixels.Args(), 1, torch.device("cpu")
+    low, high = -np.ones(act_dim, dtype=np.float32), np.ones(act_dim, dtype=np.float32)
+    obs_shape = (3 * config.frame_stack, config.image_size, config.image_size)
+    for filled in filled_counts:
+        buffer = pixels.FrameStackReplayBuffer(filled, (3, config.image_size, config.image_size), config.frame_stack,
+                                               act_dim, config.var_history, cpu, episode_frames=125)
+        buffer.frames.random_(0, 256)  # every frame and transition in use, as after `filled` stored transitions
+        buffer.obs_frames.random_(0, buffer.frame_capacity)
+        buffer.next_obs_frames.random_(0, buffer.frame_capacity)
+        buffer.size, buffer.frames_filled = filled, buffer.frame_capacity
+        drq = pixels.EnsembleDrQ(obs_shape, act_dim, low, high, config, buffer, cpu)
+        population = pixels.Actor(config.pop_size, drq.critic.encoder.out_dim, act_dim, config.actor_hidden, low,
+                                  high, config.feature_dim)
+        state = {**pixels.model_state(drq, population, 0, obs_shape, act_dim, config), "drq": drq.state_dict(),
+                 "buffer": buffer.state_dict(),
+                 "distill_optimizer": pixels.PerMemberAdam(population.parameters(), 1e-4).state_dict()}
+        path = os.path.join(tempfile.mkdtemp(), "checkpoint.pt")
+        start = time.perf_counter()
+        pixels.write_checkpoint(path, state)
+        seconds = time.perf_counter() - start
+        print(f"pixels, {filled} transitions ({buffer.frames_filled} frames): {os.path.getsize(path) / 2 ** 30:.2f} "
+              f"GiB, written in {seconds:.1f} s", flush=True)
         os.remove(path)
 
 
