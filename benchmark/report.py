@@ -87,14 +87,15 @@ def value_at(run, frame, window=0):
     return float(np.interp(frame, run["steps"], run["values"]))
 
 
-def score_table(groups, frames, tag, window=0):
+def score_table(groups, frames, tag, window=0, digits=1):
     lines = [f"| env | variant | seeds | " + " | ".join(f"{f:,} frames" for f in frames) + " |",
              "|-|-|-|" + "-|" * len(frames)]
     for (env, variant), members in sorted(groups.items()):
         cells = []
         for f in frames:
             values = [v for v in (value_at(run, f, window) for run in members) if v is not None]
-            cells.append(f"{np.mean(values):.1f} ± {np.std(values):.1f} (n={len(values)})" if values else "—")
+            cells.append(f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f} (n={len(values)})" if values
+                         else "—")
         lines.append(f"| {env} | {variant} | {len(members)} | " + " | ".join(cells) + " |")
     how = f", each seed's mean over the {window:,} frames up to each column" if window else ""
     return [f"Mean ± std over seeds of `{tag}` (population std, n seeds{how})", ""] + lines
@@ -145,6 +146,7 @@ def main(argv=None):
     parser.add_argument("--tag", default="eval/return")
     parser.add_argument("--window", type=int, default=0,
                         help="average each seed's points over this many frames up to each column (0: interpolate)")
+    parser.add_argument("--digits", type=int, default=1, help="decimals in the table (e.g. 3 for losses/alpha)")
     parser.add_argument("--out", help="where curves.png and table.md go (default: the first folder)")
     args = parser.parse_args(argv)
     out = args.out or args.folders[0]
@@ -156,7 +158,7 @@ def main(argv=None):
         return 1
     os.makedirs(out, exist_ok=True)
     plot_curves(groups, os.path.join(out, "curves.png"), args.tag)
-    text = "\n".join(score_table(groups, args.frames, args.tag, args.window) + [""] + speed_table(groups)
+    text = "\n".join(score_table(groups, args.frames, args.tag, args.window, args.digits) + [""] + speed_table(groups)
                      + ([""] + ["Skipped:"] + [f"- {p}: {r}" for p, r in skipped] if skipped else []))
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(text + "\n")
