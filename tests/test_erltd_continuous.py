@@ -885,14 +885,18 @@ class RunsCode:
         return (os.system, (f"touch {os.path.join(ROOT, 'runs', 'PWNED')}",))
 
 
-@pytest.mark.parametrize("kind, message", [
+CHECKPOINT_ERRORS = [
     ("missing", "no such file"), ("directory", "is a directory"), ("empty", "is empty"),
     ("truncated", "not a readable torch checkpoint"), ("garbage", "not a readable torch checkpoint"),
     ("foreign", "is not a checkpoint of erltd_continuous.py"), ("pixels", "is a checkpoint of erltd_drq_pixels.py"),
     ("code", "would run code when loaded: refused"),
-])
-@pytest.mark.parametrize("flag", ["--resume", "--evaluate-checkpoint"])
-def test_checkpoint_errors_are_one_line(tmp_path, kind, message, flag):
+]
+
+
+# every case for --resume; --evaluate-checkpoint goes through the same read_checkpoint, four cases suffice there
+@pytest.mark.parametrize("flag, kind, message", [("--resume", k, m) for k, m in CHECKPOINT_ERRORS] + [
+    ("--evaluate-checkpoint", k, m) for k, m in CHECKPOINT_ERRORS if k in ("missing", "truncated", "pixels", "code")])
+def test_checkpoint_errors_are_one_line(tmp_path, flag, kind, message):
     path = tmp_path / "checkpoint.pt"
     if kind == "directory":
         path = tmp_path / "folder"
