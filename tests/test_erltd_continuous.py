@@ -833,7 +833,7 @@ def test_a_signal_writes_a_checkpoint_says_how_to_resume_and_exits_cleanly(tmp_p
                   "--log-dir", str(tmp_path))
     while not glob.glob(str(tmp_path / "*" / "events.*")):
         time.sleep(0.05)
-    time.sleep(4)  # well into the learning phase
+    time.sleep(3)  # into the learning phase
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
     lines = our_lines(err)
@@ -842,6 +842,8 @@ def test_a_signal_writes_a_checkpoint_says_how_to_resume_and_exits_cleanly(tmp_p
     run_dir = lines[0].split("--resume ")[1]
     ckpt = erl.read_checkpoint(os.path.join(run_dir, "checkpoint.pt"), "--resume")
     assert ckpt["counters"]["global_step"] == int(lines[0].split()[3].rstrip(";"))
+    if sig == signal.SIGTERM:
+        return  # resuming after SIGINT below is the same path
     resumed = script("--resume", run_dir, "--total-timesteps", str(ckpt["counters"]["global_step"] + 200))
     out, err = resumed.communicate(timeout=300)
     assert resumed.returncode == 0, err

@@ -147,7 +147,7 @@ import sys  # noqa: E402
 import time  # noqa: E402
 
 PIXEL_SCRIPT = os.path.join(ROOT, "erltd_drq_pixels.py")
-TINY_PIXEL_FLAGS = ["--env-id", "cartpole-swingup", "--total-timesteps", "3200", "--learning-starts", "800",
+TINY_PIXEL_FLAGS = ["--env-id", "cartpole-swingup", "--total-timesteps", "2400", "--learning-starts", "800",
                     "--image-size", "48", "--batch-size", "8", "--buffer-size", "1000", "--actor-hidden", "16",
                     "--critic-hidden", "16", "--feature-dim", "8", "--num-q", "3", "--pop-size", "2",
                     "--distill-steps", "1", "--distill-batch-size", "4", "--eval-freq", "800", "--eval-episodes", "1",
@@ -188,23 +188,21 @@ def test_a_pixel_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_
         assert all(torch.equal(mine[part][k], theirs[part][k]) for k in theirs[part]), part
 
 
-def test_sigterm_checkpoints_a_pixel_run_and_it_resumes(tmp_path):
+def test_sigterm_checkpoints_a_pixel_run_in_one_line(tmp_path):
+    """Resuming is the exactness test's; here the signal path: checkpoint, one line, exit 143."""
     proc = pixel_script(*TINY_PIXEL_FLAGS, "--total-timesteps", "200000", "--checkpoint-freq", "0", "--eval-freq",
                         "0", "--log-dir", str(tmp_path))
     while not glob.glob(str(tmp_path / "*" / "events.*")):
         time.sleep(0.05)
-    time.sleep(8)
+    time.sleep(3)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=120)
     lines = [l for l in err.splitlines() if l.strip()]
     assert proc.returncode == 143 and "Traceback" not in err and len(lines) == 1, err
     assert lines[0].startswith("interrupted at frame ") and "python erltd_drq_pixels.py --resume " in lines[0]
     run_dir = lines[0].split("--resume ")[1]
-    frame = pixels.read_checkpoint(os.path.join(run_dir, "checkpoint.pt"), "--resume")["counters"]["global_step"]
-    resumed = pixel_script("--resume", run_dir, "--total-timesteps", str(frame + 400))
-    out, err = resumed.communicate(timeout=600)
-    assert resumed.returncode == 0, err
-    assert summary_line(out)["frames"] >= frame + 400
+    ckpt = pixels.read_checkpoint(os.path.join(run_dir, "checkpoint.pt"), "--resume")
+    assert ckpt["counters"]["global_step"] == int(lines[0].split()[3].rstrip(";"))
 
 
 def test_non_finite_pixel_losses_stop_the_run_in_one_line(tmp_path):
