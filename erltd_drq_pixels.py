@@ -1270,7 +1270,8 @@ def main(args: Args) -> dict:
             stats = drq.pop_stats()
             for key, value in stats.items():
                 writer.add_scalar(key, value, global_step)
-            writer.add_scalar("charts/dynamic_batch_size", owed_batch, global_step)
+            if population is not None:  # the batch of the updates that paid for the population's frames
+                writer.add_scalar("charts/dynamic_batch_size", owed_batch, global_step)
             stop_if_not_finite(stats, global_step, checkpoint_path, checkpoint_step)
         if global_step:
             writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
