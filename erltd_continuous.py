@@ -894,10 +894,10 @@ def strict_json(value):
     return value
 
 
-def load_checkpoint(path, device="cpu"):
+def load_checkpoint(path, device="cpu", flag="checkpoint"):
     """Load a --save-model (or training) checkpoint safely (weights_only=True); returns (rl_actor, elite_actor or
-    None, critic, the run's arguments as a dict)."""
-    ckpt = read_checkpoint(path, "checkpoint")
+    None, critic, the run's arguments as a dict). `flag` names the file in the one-line errors."""
+    ckpt = read_checkpoint(path, flag)
     args = ckpt["args"]
     new_actor = lambda n: Actor(n, ckpt["obs_dim"], ckpt["act_dim"], args["actor_hidden"], ckpt["action_low"],
                                 ckpt["action_high"], args.get("actor_log_std", "clamp")).to(device)
@@ -917,8 +917,7 @@ def load_checkpoint(path, device="cpu"):
 
 
 def evaluate_checkpoint(args: Args) -> dict:
-    read_checkpoint(args.evaluate_checkpoint, "--evaluate-checkpoint")  # one-line errors before anything is built
-    rl_actor, elite, _, saved = load_checkpoint(args.evaluate_checkpoint)
+    rl_actor, elite, _, saved = load_checkpoint(args.evaluate_checkpoint, flag="--evaluate-checkpoint")
     envs = [make_env(saved["env_id"], args.seed + 10_000 + j) for j in range(args.eval_episodes)]  # its own env
     result = {"rl_return": evaluate(rl_actor, envs, "cpu")}
     if elite is not None:

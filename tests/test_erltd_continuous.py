@@ -2,8 +2,13 @@
 tiny end-to-end runs of the script."""
 import dataclasses
 import glob
+import json
 import math
 import os
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -742,11 +747,6 @@ def test_args_have_a_docstring_for_every_flag():
 
 
 # ---------------------------------------------------------------- long runs: checkpoints, resume, signals, NaN guard
-import signal  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-
 SCRIPT = os.path.join(ROOT, "erltd_continuous.py")
 TINY_FLAGS = ["--total-timesteps", "1500", "--learning-starts", "400", "--buffer-size", "5000", "--batch-size", "32",
               "--num-q", "3", "--critic-hidden", "32", "--critic-layers", "1", "--actor-hidden", "32", "--pop-size",
@@ -769,18 +769,8 @@ def summary_of(stdout):
     return json.loads(next(l for l in stdout.splitlines() if l.startswith("summary "))[len("summary "):])
 
 
-def wait_for(path, proc, timeout=120):
-    start = time.time()
-    while not os.path.exists(path):
-        assert proc.poll() is None and time.time() - start < timeout, "no checkpoint appeared"
-        time.sleep(0.01)
-
-
 def final_weights(summary):
     return torch.load(summary["model_path"], weights_only=True)
-
-
-import json  # noqa: E402
 
 
 def test_a_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_as_the_uninterrupted_run(tmp_path):

@@ -1,7 +1,13 @@
 """The pixel script: augmentation, frame-stack buffer, action repeat, the components it shares with the state script,
 and tiny end-to-end runs on cartpole-swingup."""
+import glob
 import inspect
+import json
 import os
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -139,13 +145,6 @@ def test_unusable_opengl_says_what_to_install_or_set():
 
 
 # ---------------------------------------------------------------- long runs: checkpoints, resume, signals, NaN guard
-import glob  # noqa: E402
-import json  # noqa: E402
-import signal  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-
 PIXEL_SCRIPT = os.path.join(ROOT, "erltd_drq_pixels.py")
 TINY_PIXEL_FLAGS = ["--env-id", "cartpole-swingup", "--total-timesteps", "2400", "--learning-starts", "800",
                     "--image-size", "48", "--batch-size", "8", "--buffer-size", "1000", "--actor-hidden", "16",
