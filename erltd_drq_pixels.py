@@ -466,10 +466,11 @@ class FrameStackReplayBuffer:
     last L ensemble spreads sigma, zero at insertion (Alg. 1 l.10-11), advanced each time it is sampled."""
 
     def __init__(self, capacity: int, frame_shape, frame_stack: int, act_dim: int, history_len: int, device,
-                 episode_frames: int):
+                 episode_frames: int, writers: int = 1):
         self.capacity, self.history_len, self.device, self.stack = capacity, history_len, device, frame_stack
-        # a live transition's frames are never overwritten: one extra frame per episode, plus one stack
-        self.frame_capacity = capacity + capacity // max(episode_frames, 1) + 2 * frame_stack + 2
+        # a live transition's frames are never overwritten: one frame per transition, one more per episode start,
+        # and for each of the `writers` envs that add side by side a partial stack, an episode start and a margin
+        self.frame_capacity = capacity + capacity // max(episode_frames, 1) + writers * (2 * frame_stack + 2)
         self.frames = torch.zeros(self.frame_capacity, *frame_shape, dtype=torch.uint8)
         self.obs_frames = torch.zeros(capacity, frame_stack, dtype=torch.long)
         self.next_obs_frames = torch.zeros(capacity, frame_stack, dtype=torch.long)
@@ -1196,7 +1197,8 @@ def main(args: Args) -> dict:
     all_envs = [env, *pop_envs, *eval_envs]
 
     buffer = FrameStackReplayBuffer(args.buffer_size, (3, args.image_size, args.image_size), args.frame_stack,
-                                    act_dim, args.var_history, device, env.episode_frames)  # Alg. 1 l.5
+                                    act_dim, args.var_history, device, env.episode_frames,
+                                    writers=max(args.pop_size, 1))  # Alg. 1 l.5
     print(f"replay buffer: {buffer.nbytes():,} bytes ({buffer.nbytes() / 2 ** 30:.2f} GiB) for {args.buffer_size} "
           f"transitions ({buffer.frame_capacity} frames); action repeat {repeat}", flush=True)
     drq = EnsembleDrQ(obs_shape, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3

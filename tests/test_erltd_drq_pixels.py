@@ -60,8 +60,70 @@ def test_frame_stack_buffer_returns_exactly_the_stored_frames_across_episode_bou
         assert next_obs[row, ::channels, 0, 0].tolist() == h_next
 
 
+class TaggedFrames:
+    """A DMCPixels stand-in whose every rendered frame carries a unique id (base-256 digits in its 2 x 2 pixels),
+    so that a stack read back from the frame ring names exactly the frames it holds."""
+    next_id = 0
+
+    def __init__(self, episode_frames: int, frame_stack: int, channels: int):
+        self.episode_frames, self.stack, self.channels = episode_frames, frame_stack, channels
+
+    def render(self):
+        TaggedFrames.next_id += 1
+        digits = [(TaggedFrames.next_id >> (8 * b)) & 255 for b in range(4)]
+        return np.broadcast_to(np.array(digits, dtype=np.uint8).reshape(1, 2, 2), (self.channels, 2, 2)).copy()
+
+    def reset(self):
+        self.t, frame = 0, self.render()
+        self.frames = [frame] * self.stack
+        return np.concatenate(self.frames), {}
+
+    def step(self, action):
+        self.t += 1
+        self.frames = self.frames[1:] + [self.render()]
+        return np.concatenate(self.frames), 0.0, False, self.t == self.episode_frames, {}
+
+
+@pytest.mark.parametrize("writers,stack,episodes_per_member", [(1, 3, 1), (2, 3, 1), (3, 3, 1), (5, 3, 1),
+                                                                (5, 1, 1), (5, 4, 1), (5, 3, 2), (4, 4, 3)])
+def test_frame_ring_matches_a_naive_buffer_with_the_population_writing_side_by_side(writers, stack,
+                                                                                    episodes_per_member):
+    """Generations of `writers` envs through play_episodes (streams 0..M-1) and RL episodes (stream -1), in main's
+    order, for many turns of the ring: every live transition's stacks equal those a naive buffer stored whole."""
+    capacity, episode_frames, channels = 60, 7, 3
+    buffer = pixels.FrameStackReplayBuffer(capacity, (channels, 2, 2), stack, 1, 2, torch.device("cpu"),
+                                           episode_frames, writers=writers)
+    naive = []  # (obs, next_obs) of every transition, in the order added
+
+    def record(env_ids, obs, next_obs, *rest):
+        naive.extend(zip(obs, next_obs))
+
+    pop_envs = [TaggedFrames(episode_frames, stack, channels) for _ in range(writers)]
+    rl_env = TaggedFrames(episode_frames, stack, channels)
+    policy = lambda obs: np.zeros((len(obs), 1), dtype=np.float32)
+    rng = np.random.default_rng(0)
+    for generation in range(30):  # at least 30 x 8 transitions: several turns of the 60-transition ring
+        budget = None if generation < 29 else int(rng.integers(1, writers * episode_frames))  # the last one is cut
+        pixels.play_episodes(pop_envs, policy, episodes_per_member, budget, buffer, on_step=record)
+        obs, first, done = rl_env.reset()[0], True, False
+        for _ in range(int(rng.integers(1, episode_frames + 1))):  # the RL episode, sometimes cut short
+            next_obs, _, _, done, _ = rl_env.step(np.zeros(1))
+            buffer.add(obs[None], next_obs[None], np.zeros((1, 1)), [0.0], [False], [first], [-1])
+            naive.append((obs, next_obs))
+            obs, first = next_obs, False
+        live = naive[-capacity:]
+        positions = [(buffer.ptr - len(live) + k) % capacity for k in range(len(live))]
+        got_obs = buffer.stacked(buffer.obs_frames[positions]).numpy()
+        got_next = buffer.stacked(buffer.next_obs_frames[positions]).numpy()
+        wrong = sum(not (np.array_equal(o, got_obs[k]) and np.array_equal(n, got_next[k]))
+                    for k, (o, n) in enumerate(live))
+        assert wrong == 0, f"generation {generation}: {wrong} of {len(live)} live transitions have wrong frames"
+    assert len(naive) > 3 * capacity
+
+
 def test_buffer_of_100k_transitions_of_84x84_rgb_stays_under_2_5_gb():
-    frame_capacity = 100_000 + 100_000 // 125 + 8
+    buffer = pixels.FrameStackReplayBuffer(1, (3, 84, 84), 3, 1, 15, torch.device("cpu"), 125, writers=5)
+    frame_capacity = 100_000 + 100_000 // 125 + (buffer.frame_capacity - 1)  # the formula's extra frames at 5 writers
     assert frame_capacity * 3 * 84 * 84 + 100_000 * (2 * 3 * 8 + 15 * 4 + 8 + 16) < 2.5e9
 
 
