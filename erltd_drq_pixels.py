@@ -203,8 +203,9 @@ def keep_freed_memory_in_the_heap() -> None:
 class DMCPixels:
     """A DeepMind Control task seen through its camera: `frame_stack` rendered RGB frames stacked on the channel
     axis (uint8 [3*stack, size, size]), `action_repeat` physics steps per agent step with their rewards summed, and
-    one render per agent step, after the repeat. The gymnasium-style step returns (obs, reward, terminated=False,
-    truncated=last, info): DMC episodes only time out, so every target bootstraps."""
+    one render per agent step, after the repeat. The gymnasium-style step returns (obs, reward, terminated, truncated,
+    info): a last step with discount 0 is a terminal state (terminated), any other last step or the
+    `episode_frames`-th agent step a time-out (truncated, the target bootstraps)."""
 
     def __init__(self, env_id: str, seed: int, action_repeat: int = 0, frame_stack: int = 3, size: int = 84,
                  fast_render: bool = False):
@@ -224,7 +225,10 @@ class DMCPixels:
             self.camera = Camera(self.env.physics, size, size, self.camera_id)
             self.camera._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
             self.camera._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        self.episode_frames = int(round(self.env._step_limit)) // self.action_repeat  # agent steps per episode
+        # agent steps per episode; a task without a time limit (dm_control's private _step_limit absent or infinite)
+        # is cut at the suite's usual 1000 physics steps, so that a population's generation ends
+        step_limit = getattr(self.env, "_step_limit", math.inf)
+        self.episode_frames = int(round(step_limit if math.isfinite(step_limit) else 1000)) // self.action_repeat
 
     def render(self) -> np.ndarray:
         if self.camera is not None:
@@ -233,7 +237,7 @@ class DMCPixels:
 
     def reset(self):
         self.env.reset()
-        frame = self.render()
+        self.t, frame = 0, self.render()
         for _ in range(self.frames.maxlen):
             self.frames.append(frame)
         return np.concatenate(self.frames), {}
@@ -248,7 +252,10 @@ class DMCPixels:
             if time_step.last():
                 break
         self.frames.append(self.render())
-        return np.concatenate(self.frames), reward, False, time_step.last(), {}
+        self.t += 1
+        terminated = time_step.last() and time_step.discount == 0  # dm_env: a termination has discount 0
+        truncated = not terminated and (time_step.last() or self.t >= self.episode_frames)
+        return np.concatenate(self.frames), reward, terminated, truncated, {}
 
     def close(self):
         if self.camera is not None:
@@ -476,7 +483,7 @@ class FrameStackReplayBuffer:
         self.next_obs_frames = torch.zeros(capacity, frame_stack, dtype=torch.long)
         self.actions = torch.zeros(capacity, act_dim, device=device)
         self.rewards = torch.zeros(capacity, device=device)
-        self.terminated = torch.zeros(capacity, device=device)  # DMC never terminates; kept for the shared target
+        self.terminated = torch.zeros(capacity, device=device)  # 1 where a DMC step had discount 0
         self.sigma_history = torch.zeros(capacity, history_len, device=device)
         self.sigma_count = torch.zeros(capacity, dtype=torch.long, device=device)
         self.ptr, self.size, self.frame_ptr, self.frames_filled = 0, 0, 0, 0

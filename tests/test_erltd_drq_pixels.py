@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import dm_env
 import numpy as np
 import pytest
 import torch
@@ -119,6 +120,30 @@ def test_frame_ring_matches_a_naive_buffer_with_the_population_writing_side_by_s
                     for k, (o, n) in enumerate(live))
         assert wrong == 0, f"generation {generation}: {wrong} of {len(live)} live transitions have wrong frames"
     assert len(naive) > 3 * capacity
+
+
+def test_a_dmc_step_with_discount_0_is_terminal_and_a_time_out_is_not():
+    env = pixels.DMCPixels("cartpole-swingup", seed=0, action_repeat=8, size=16, fast_render=True)
+    env.reset()
+    dmc_step = env.env.step
+    env.env.step = lambda action: dmc_step(action)._replace(step_type=dm_env.StepType.LAST, discount=0.0)
+    assert env.step(np.zeros(1))[2:4] == (True, False)
+    env.env.step = dmc_step
+    env.reset()
+    ends = [env.step(np.zeros(1))[2:4] for _ in range(env.episode_frames)]
+    assert ends[-1] == (False, True) and ends[:-1] == [(False, False)] * (env.episode_frames - 1)
+
+
+def test_a_task_without_a_time_limit_is_cut_at_1000_physics_steps(monkeypatch):
+    suite = pixels.import_suite()
+    load = suite.load
+    monkeypatch.setattr(suite, "load", lambda domain, task, task_kwargs: load(
+        domain, task, task_kwargs={**task_kwargs, "time_limit": float("inf")}))
+    env = pixels.DMCPixels("cartpole-swingup", seed=0, action_repeat=8, size=16, fast_render=True)
+    assert env.env._step_limit == float("inf") and env.episode_frames == 125
+    env.reset()
+    ends = [env.step(np.zeros(1))[3] for _ in range(125)]
+    assert ends == [False] * 124 + [True]
 
 
 def test_buffer_of_100k_transitions_of_84x84_rgb_stays_under_2_5_gb():
