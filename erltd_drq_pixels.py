@@ -97,12 +97,17 @@ class Args:
     """update the actor, the temperature and the target critic every this many critic updates"""
     max_grad_norm: float = 0.0
     """gradient-norm clip of actor and critic (0: none, as DrQ)"""
+    actor_q: Literal["auto", "mean", "min"] = "auto"
+    """the actor maximises the mean of the K heads (the authors' ERL-TD) or their min (DrQ's two heads); auto: min
+    with --backup min (so that --pop-size 0 --num-q 2 --backup min is DrQ), mean otherwise"""
+    init: Literal["orthogonal", "torch"] = "orthogonal"
+    """DrQ's initialisation (orthogonal linear weights, delta-orthogonal convs, zero biases) or PyTorch's default"""
     actor_hidden: int = 1024
     """width of the two hidden layers of every actor head (RL and population)"""
     feature_dim: int = 50
     """size of the Linear-LayerNorm-tanh embedding of the conv features (the critic's and every actor's own)"""
     num_augmentations: int = 2
-    """DrQ's K = M: random shifts of s' averaged in the target, and of s averaged in the critic loss"""
+    """DrQ's K = M: random shifts of s' averaged in the target, and of s summed in the critic loss"""
 
     # Critic ensemble and truncated-variance backup
     num_q: int = 4
@@ -454,6 +459,25 @@ def copy_member(dst: Actor, dst_index: int, src: Actor, src_index: int) -> None:
         p_dst[dst_index].copy_(p_src[src_index])
 
 
+@torch.no_grad()
+def drq_init(module: nn.Module) -> None:
+    """DrQ's initialisation: orthogonal linear weights (each ensemble member's own), zero biases, and convolutions
+    delta-orthogonal (an orthogonal matrix with ReLU gain at the kernel's centre, zeros elsewhere)."""
+    for m in module.modules():
+        if isinstance(m, nn.Conv2d):
+            m.weight.zero_()
+            nn.init.orthogonal_(m.weight[:, :, m.kernel_size[0] // 2, m.kernel_size[1] // 2],
+                                nn.init.calculate_gain("relu"))
+            m.bias.zero_()
+        elif isinstance(m, nn.Linear):
+            nn.init.orthogonal_(m.weight)
+            m.bias.zero_()
+        elif isinstance(m, EnsembleLinear):
+            for weight in m.weight:
+                nn.init.orthogonal_(weight)
+            m.bias.zero_()
+
+
 def random_shift(images: torch.Tensor, pad: int = 4) -> torch.Tensor:
     """DrQ's augmentation in one batched op (as DrQ-v2): replicate-pad by `pad`, then crop back at a random integer
     offset in [-pad, pad]^2 drawn per sample, via grid_sample on a shifted base grid."""
@@ -618,6 +642,11 @@ class EnsembleDrQ:
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.actor = Actor(1, self.critic.encoder.out_dim, act_dim, args.actor_hidden, action_low, action_high,
                            args.feature_dim).to(device)
+        if args.init == "orthogonal":
+            for module in (self.critic, self.actor):
+                drq_init(module)
+            self.critic_target.load_state_dict(self.critic.state_dict())
+        self.actor_takes_min = args.actor_q == "min" or (args.actor_q == "auto" and args.backup == "min")
         self.log_alpha = torch.tensor(math.log(args.alpha_init), device=device, requires_grad=True)
         self.target_entropy = -float(act_dim)
         fused = dict(fused=True) if device.type in ("cpu", "cuda") else {}
@@ -633,65 +662,89 @@ class EnsembleDrQ:
         with torch.no_grad():
             return self.critic.encoder(obs)
 
+    def target_values(self, next_obs):
+        """Per random shift of s' [S, ...]: Q_k(s', a') of the target critic [S, K, batch] for a' ~ pi(s') (DrQ draws
+        a' from the online actor), and log pi(a'|s') [S, batch]."""
+        q_next, next_log_prob = [], []
+        for _ in range(self.args.num_augmentations):
+            shifted = random_shift(next_obs)
+            next_actions, log_prob, _ = self.actor.sample(self.critic.encoder(shifted)[None])
+            q_next.append(self.critic_target(shifted, next_actions[0]))
+            next_log_prob.append(log_prob[0])
+        return torch.stack(q_next), torch.stack(next_log_prob)
+
+    def critic_loss(self, obs, actions, target):
+        """Alg. 1 l.17-19: every head regresses on the same target, for each random shift of s; summed over heads
+        and shifts, as DrQ's loss. Returns the loss, the mean Q and the first shifted s (the actor's input, as DrQ)."""
+        loss, shifted_obs = 0.0, []
+        for _ in range(self.args.num_augmentations):
+            shifted_obs.append(random_shift(obs))
+            q = self.critic(shifted_obs[-1], actions)
+            loss = loss + (q - target).pow(2).mean(1).sum(0)
+        return loss, q.detach().mean(), shifted_obs[0]
+
+    def actor_loss(self, obs, alpha):
+        """Alg. 1 l.21 on detached conv features (as DrQ): alpha log pi(a|s) - Q(s, a), a ~ pi(s) reparameterised, Q
+        the mean of the K heads or their min (--actor-q); critic weights detached."""
+        features = self.encode(obs)
+        new_actions, log_prob, _ = self.actor.sample(features[None])
+        q_all = self.critic(None, new_actions[0], detach=True, features=features)
+        q_pi = q_all.min(0).values if self.actor_takes_min else q_all.mean(0)
+        return (alpha * log_prob[0] - q_pi).mean(), log_prob.detach()
+
     def update(self, batch_size: int) -> None:
         args = self.args
         obs, actions, rewards, next_obs, terminated, idx = self.buffer.sample(batch_size)  # Alg. 1 l.13
         alpha = self.log_alpha.detach().exp()
         with torch.no_grad():  # Alg. 1 l.14-16, once per shift of s'; sigma's history advances once per update
-            per_shift = []
-            for _ in range(args.num_augmentations):
-                shifted = random_shift(next_obs)
-                next_actions, next_log_prob, _ = self.actor.sample(self.critic.encoder(shifted)[None])
-                per_shift.append((self.critic_target(shifted, next_actions[0]), next_log_prob[0]))
-            sigmas = [ensemble_spread(q_next, args.spread) for q_next, _ in per_shift]
-            history_std = self.buffer.push_sigma(idx, torch.stack(sigmas).mean(0))
+            q_next, next_log_prob = self.target_values(next_obs)
+            sigmas = torch.stack([ensemble_spread(q, args.spread) for q in q_next])
+            sigma = sigmas.mean(0)
+            history_std = self.buffer.push_sigma(idx, sigma)
             redq = torch.randperm(args.num_q, device=idx.device)[: args.redq_subset] if args.backup == "redq" else None
             targets, penalties = [], []
-            for (q_next, next_log_prob), sigma in zip(per_shift, sigmas):
-                value_next, penalty = next_state_value(q_next, sigma, history_std, args.backup, args.var_threshold,
+            for q, log_prob, sigma_shift in zip(q_next, next_log_prob, sigmas):
+                value_next, penalty = next_state_value(q, sigma_shift, history_std, args.backup, args.var_threshold,
                                                        args.alpha_hi, args.alpha_lo, redq)
-                targets.append(bellman_target(rewards, terminated, args.gamma, value_next, next_log_prob, alpha))
+                targets.append(bellman_target(rewards, terminated, args.gamma, value_next, log_prob, alpha))
                 penalties.append(penalty)
             target = torch.stack(targets).mean(0)
-        critic_loss, shifted_obs = 0.0, []  # Alg. 1 l.17-19: every head, every shift of s, the same target
-        for _ in range(args.num_augmentations):
-            shifted_obs.append(random_shift(obs))
-            q = self.critic(shifted_obs[-1], actions)
-            critic_loss = critic_loss + F.mse_loss(q, target.expand_as(q))
+        critic_loss, q_mean, actor_obs = self.critic_loss(obs, actions, target)
         self.critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
         if args.max_grad_norm:
             nn.utils.clip_grad_norm_(self.critic.parameters(), args.max_grad_norm, foreach=True)
         self.critic_optimizer.step()
-        sigma = torch.stack(sigmas).mean(0)
-        stats = {"losses/qf_loss": critic_loss.detach(), "losses/qf_values": q.detach().mean(),
+        stats = {"losses/qf_loss": critic_loss.detach(), "losses/qf_values": q_mean,
                  "q/sigma_mean": sigma.mean(), "q/penalty_mean": torch.stack(penalties).mean(),
                  "q/truncation_fraction": (history_std > args.var_threshold).float().mean(),
                  "q/sigma_history_std": history_std.mean()}
 
-        if self.num_updates % args.policy_frequency == 0:  # Alg. 1 l.20-21 on detached conv features, as DrQ
-            features = self.encode(shifted_obs[0])
-            new_actions, log_prob, _ = self.actor.sample(features[None])
-            q_pi = self.critic(None, new_actions[0], detach=True, features=features).mean(0)
-            actor_loss = (alpha * log_prob[0] - q_pi).mean()
-            self.actor_optimizer.zero_grad(set_to_none=True)
-            actor_loss.backward()
-            if args.max_grad_norm:
-                nn.utils.clip_grad_norm_(self.actor.parameters(), args.max_grad_norm, foreach=True)
-            self.actor_optimizer.step()
-            stats["losses/actor_loss"] = actor_loss.detach()
-            if args.autotune:
-                alpha_loss = (self.log_alpha.exp() * (-log_prob.detach() - self.target_entropy)).mean()
-                self.alpha_optimizer.zero_grad(set_to_none=True)
-                alpha_loss.backward()
-                self.alpha_optimizer.step()
-                stats["losses/alpha_loss"] = alpha_loss.detach()
+        if self.num_updates % args.policy_frequency == 0:  # Alg. 1 l.20-22, delayed as DrQ
+            self.actor_and_alpha_step(actor_obs, stats)
             with torch.no_grad():  # the whole critic, encoder included, as DrQ
                 torch._foreach_lerp_(self.targets, self.online, args.tau)
         self.num_updates += 1
         for key, value in stats.items():  # summed on the device: no host sync until logging
             total, count = self.stat_sums.get(key, (0.0, 0))
             self.stat_sums[key] = (total + value, count + 1)
+
+    def actor_and_alpha_step(self, obs, stats: dict) -> None:
+        """Alg. 1 l.21: one actor step, then one temperature step towards the target entropy -|A|."""
+        args = self.args
+        actor_loss, log_prob = self.actor_loss(obs, self.log_alpha.detach().exp())
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        if args.max_grad_norm:
+            nn.utils.clip_grad_norm_(self.actor.parameters(), args.max_grad_norm, foreach=True)
+        self.actor_optimizer.step()
+        stats["losses/actor_loss"] = actor_loss.detach()
+        if args.autotune:
+            alpha_loss = (self.log_alpha.exp() * (-log_prob - self.target_entropy)).mean()
+            self.alpha_optimizer.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            self.alpha_optimizer.step()
+            stats["losses/alpha_loss"] = alpha_loss.detach()
 
     def pop_stats(self) -> dict:
         """Means of the update statistics since the last call (the one host sync of logging)."""
@@ -1214,6 +1267,8 @@ def main(args: Args) -> dict:
     if args.pop_size:  # Alg. 1 l.4: actor heads on the shared conv trunk
         population = Actor(args.pop_size, drq.critic.encoder.out_dim, act_dim, args.actor_hidden, low, high,
                            args.feature_dim).to(device)
+        if args.init == "orthogonal":
+            drq_init(population)
         distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
     rl_policy = actor_policy(drq.actor, encode, device, deterministic=False)
 

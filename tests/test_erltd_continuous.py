@@ -17,51 +17,91 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 import erltd_continuous as erl
+import erltd_drq_pixels as pixels
 from conftest import ROOT, assert_one_line_error
+
+# The parts of the method that both scripts implement meet one specification: each script, copied alone, must pass.
+BOTH = pytest.mark.parametrize("script", [erl, pixels], ids=["state", "pixels"])
+
+
+def new_actor(script, n, obs_dim, act_dim, hidden):
+    """n stacked policies; on pixels, heads on conv features of size obs_dim."""
+    low, high = [-1.0] * act_dim, [1.0] * act_dim
+    if script is pixels:
+        return pixels.Actor(n, obs_dim, act_dim, hidden, low, high, feature_dim=8)
+    return erl.Actor(n, obs_dim, act_dim, hidden, low, high)
+
+
+def new_buffer(script, capacity, obs_dim, act_dim, history_len):
+    """The script's replay buffer; on pixels, observations are one stacked frame of obs_dim channels of 1 x 1."""
+    if script is pixels:
+        return pixels.FrameStackReplayBuffer(capacity, (obs_dim, 1, 1), 1, act_dim, history_len, torch.device("cpu"),
+                                             episode_frames=1000)
+    return erl.ReplayBuffer(capacity, obs_dim, act_dim, history_len, torch.device("cpu"))
+
+
+def add_rows(script, buffer, obs, next_obs, actions, rewards, terminated):
+    if script is pixels:
+        frames = lambda x: np.clip(np.asarray(x) * 10 + 128, 0, 255).astype(np.uint8)[:, :, None, None]
+        n = len(obs)
+        return buffer.add(frames(obs), frames(next_obs), actions, rewards, terminated, [True] * n, list(range(n)))
+    return buffer.add(obs, next_obs, actions, rewards, terminated)
+
+
+def run_distill(script, population, students, teacher_is_elite, elite, rl_actor, buffer, optimizer, steps,
+                batch_size, noise="independent"):
+    encode = dict(encode=lambda obs: obs.float().flatten(1) / 25.5 - 5) if script is pixels else {}
+    return script.distill(population, students, teacher_is_elite, elite, rl_actor, buffer, optimizer, steps=steps,
+                          batch_size=batch_size, noise=noise, **encode)
 
 
 # ---------------------------------------------------------------- truncated-variance backup, eq. (2)-(4)
-def test_spread_is_std_by_default_and_variance_on_request():
+@BOTH
+def test_spread_is_std_by_default_and_variance_on_request(script):
     q_next = torch.tensor([[1.0, 5.0], [3.0, 5.0]])  # K = 2 critics, 2 transitions
-    assert torch.allclose(erl.ensemble_spread(q_next), torch.tensor([math.sqrt(2.0), 0.0]))
-    assert torch.allclose(erl.ensemble_spread(q_next, "var"), torch.tensor([2.0, 0.0]))
+    assert torch.allclose(script.ensemble_spread(q_next), torch.tensor([math.sqrt(2.0), 0.0]))
+    assert torch.allclose(script.ensemble_spread(q_next, "var"), torch.tensor([2.0, 0.0]))
 
 
-def test_penalty_exponent_splits_at_sigma_one():
+@BOTH
+def test_penalty_exponent_splits_at_sigma_one(script):
     sigma = torch.tensor([4.0, 1.0, 0.25])
-    penalty = erl.overestimation_penalty(sigma, alpha_hi=0.5, alpha_lo=2.0)
+    penalty = script.overestimation_penalty(sigma, alpha_hi=0.5, alpha_lo=2.0)
     # sigma > 1 uses alpha_hi, sigma <= 1 (1 included) uses alpha_lo
     assert torch.allclose(penalty, torch.tensor([2.0, 1.0, 0.0625]))
 
 
-def test_truncation_turns_the_penalty_on_above_the_threshold_and_off_below():
+@BOTH
+def test_truncation_turns_the_penalty_on_above_the_threshold_and_off_below(script):
     sigma = torch.tensor([2.0, 2.0, 0.5, 0.5])
     history_std = torch.tensor([0.30, 0.27, 0.29, 0.10])
-    penalty = erl.truncated_variance_penalty(sigma, history_std, var_threshold=0.28, alpha_hi=0.9, alpha_lo=1.0)
+    penalty = script.truncated_variance_penalty(sigma, history_std, var_threshold=0.28, alpha_hi=0.9, alpha_lo=1.0)
     assert torch.allclose(penalty, torch.tensor([2.0 ** 0.9, 0.0, 0.5, 0.0]))
 
 
-def test_tv_target_by_hand():
+@BOTH
+def test_tv_target_by_hand(script):
     # two transitions, K = 4 target values each
     q_next = torch.tensor([[10.0, 1.0], [12.0, 1.0], [14.0, 1.0], [16.0, 1.0]])
-    sigma = erl.ensemble_spread(q_next)  # std([10,12,14,16]) = sqrt(20/3), std([1,1,1,1]) = 0
+    sigma = script.ensemble_spread(q_next)  # std([10,12,14,16]) = sqrt(20/3), std([1,1,1,1]) = 0
     history_std = torch.tensor([0.5, 0.5])
-    value, penalty = erl.next_state_value(q_next, sigma, history_std, "tv", 0.28, 0.9, 1.0)
+    value, penalty = script.next_state_value(q_next, sigma, history_std, "tv", 0.28, 0.9, 1.0)
     expected_penalty = math.sqrt(20 / 3) ** 0.9
     assert penalty[0].item() == pytest.approx(expected_penalty, rel=1e-6) and penalty[1].item() == 0.0
-    y = erl.bellman_target(reward=torch.tensor([1.0, 2.0]), terminated=torch.tensor([0.0, 1.0]), gamma=0.99,
+    y = script.bellman_target(reward=torch.tensor([1.0, 2.0]), terminated=torch.tensor([0.0, 1.0]), gamma=0.99,
                            value_next=value, next_log_prob=torch.tensor([-1.0, 3.0]), alpha=torch.tensor(0.2))
     # y = r + gamma (1 - done) (mean - penalty - alpha log pi); the terminal transition keeps only its reward
     assert y[0].item() == pytest.approx(1.0 + 0.99 * (13.0 - expected_penalty + 0.2), rel=1e-6)
     assert y[1].item() == pytest.approx(2.0)
 
 
-def test_every_backup_mode():
+@BOTH
+def test_every_backup_mode(script):
     q_next = torch.tensor([[3.0], [1.0], [2.0], [6.0]])  # mean 3, min 1
-    sigma = erl.ensemble_spread(q_next)  # sqrt(14/3) > 1
+    sigma = script.ensemble_spread(q_next)  # sqrt(14/3) > 1
     stable, moving = torch.tensor([0.1]), torch.tensor([0.9])
     over = math.sqrt(14 / 3) ** 0.9
-    value = lambda mode, hist, redq=None: erl.next_state_value(q_next, sigma, hist, mode, 0.28, 0.9, 1.0, redq)[0].item()
+    value = lambda mode, hist, redq=None: script.next_state_value(q_next, sigma, hist, mode, 0.28, 0.9, 1.0, redq)[0].item()
     assert value("tv", moving) == pytest.approx(3.0 - over)
     assert value("tv", stable) == pytest.approx(3.0)
     assert value("mean", moving) == pytest.approx(3.0)  # NV: never a penalty
@@ -72,15 +112,16 @@ def test_every_backup_mode():
 
 
 # ---------------------------------------------------------------- replay buffer and sigma histories
-def filled_buffer(n=6, history_len=3):
-    buffer = erl.ReplayBuffer(10, obs_dim=2, act_dim=1, history_len=history_len, device=torch.device("cpu"))
+def filled_buffer(script, n=6, history_len=3):
+    buffer = new_buffer(script, 10, obs_dim=2, act_dim=1, history_len=history_len)
     rows = np.arange(n, dtype=np.float32)
-    buffer.add(np.stack([rows, rows], 1), np.stack([rows, rows], 1) + 1, rows[:, None], rows, np.zeros(n))
+    add_rows(script, buffer, np.stack([rows, rows], 1), np.stack([rows, rows], 1) + 1, rows[:, None], rows, np.zeros(n))
     return buffer
 
 
-def test_history_ring_advances_only_for_sampled_transitions():
-    buffer = filled_buffer()
+@BOTH
+def test_history_ring_advances_only_for_sampled_transitions(script):
+    buffer = filled_buffer(script)
     sampled = torch.tensor([1, 4])
     buffer.push_sigma(sampled, torch.tensor([0.5, 0.7]))
     assert buffer.sigma_count.tolist()[:6] == [0, 1, 0, 0, 1, 0]
@@ -89,8 +130,9 @@ def test_history_ring_advances_only_for_sampled_transitions():
     assert buffer.sigma_history[[0, 2, 3, 5]].abs().sum().item() == 0.0
 
 
-def test_history_ring_wraps_and_returns_the_std_of_the_last_L_values():
-    buffer = filled_buffer(history_len=3)
+@BOTH
+def test_history_ring_wraps_and_returns_the_std_of_the_last_L_values(script):
+    buffer = filled_buffer(script, history_len=3)
     idx = torch.tensor([2])
     for sigma in [1.0, 2.0, 3.0]:
         buffer.push_sigma(idx, torch.tensor([sigma]))
@@ -102,33 +144,46 @@ def test_history_ring_wraps_and_returns_the_std_of_the_last_L_values():
         float(np.std([3.0, 0.0, 0.0], ddof=1)), rel=1e-6)
 
 
-def test_a_new_transition_overwriting_an_old_one_starts_with_an_empty_history():
-    buffer = erl.ReplayBuffer(2, 1, 1, 3, torch.device("cpu"))
+@BOTH
+def test_a_new_transition_overwriting_an_old_one_starts_with_an_empty_history(script):
+    buffer = new_buffer(script, 2, 1, 1, 3)
     for _ in range(2):
-        buffer.add(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), np.zeros(1), np.zeros(1))
+        add_rows(script, buffer, np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), np.zeros(1), np.zeros(1))
     buffer.push_sigma(torch.tensor([0, 1]), torch.tensor([5.0, 5.0]))
-    buffer.add(np.ones((1, 1)), np.ones((1, 1)), np.ones((1, 1)), np.ones(1), np.zeros(1))  # ring: replaces row 0
-    assert buffer.size == 2 and buffer.obs[0].item() == 1.0
+    add_rows(script, buffer, np.ones((1, 1)), np.ones((1, 1)), np.ones((1, 1)), np.ones(1), np.zeros(1))  # row 0
+    assert buffer.size == 2 and buffer.rewards[0].item() == 1.0
     assert buffer.sigma_count.tolist() == [0, 1] and buffer.sigma_history[0].abs().sum().item() == 0.0
 
 
-def test_a_sac_update_advances_exactly_the_histories_it_sampled():
+@BOTH
+def test_an_update_advances_exactly_the_histories_it_sampled(script):
     torch.manual_seed(0)
-    args = erl.Args(batch_size=1, num_q=3, critic_hidden=8, critic_layers=1, actor_hidden=8)
-    buffer = erl.ReplayBuffer(20, 3, 2, args.var_history, torch.device("cpu"))
-    buffer.add(np.random.randn(10, 3), np.random.randn(10, 3), np.random.uniform(-1, 1, (10, 2)), np.ones(10),
-               np.zeros(10))
-    sac = erl.EnsembleSAC(3, 2, -np.ones(2), np.ones(2), args, buffer, torch.device("cpu"))
-    sac.update(1)
+    sizes = dict(batch_size=1, num_q=3, critic_hidden=8, critic_layers=1, actor_hidden=8)
+    cpu, rows = torch.device("cpu"), np.random.default_rng(0)
+    if script is pixels:  # 16 x 16 RGB frames, stack 1
+        args = pixels.Args(**sizes, feature_dim=4)
+        buffer = pixels.FrameStackReplayBuffer(20, (3, 16, 16), 1, 2, args.var_history, cpu, episode_frames=100)
+        frames = lambda: rows.integers(0, 256, (10, 3, 16, 16), dtype=np.uint8)
+        buffer.add(frames(), frames(), rows.uniform(-1, 1, (10, 2)), np.ones(10), np.zeros(10), [True] * 10,
+                   list(range(10)))
+        learner = pixels.EnsembleDrQ((3, 16, 16), 2, -np.ones(2), np.ones(2), args, buffer, cpu)
+    else:
+        args = erl.Args(**sizes)
+        buffer = erl.ReplayBuffer(20, 3, 2, args.var_history, cpu)
+        buffer.add(rows.normal(size=(10, 3)), rows.normal(size=(10, 3)), rows.uniform(-1, 1, (10, 2)), np.ones(10),
+                   np.zeros(10))
+        learner = erl.EnsembleSAC(3, 2, -np.ones(2), np.ones(2), args, buffer, cpu)
+    learner.update(1)
     assert int(buffer.sigma_count.sum()) == 1 and int((buffer.sigma_history != 0).sum()) == 1
 
 
-def test_dynamic_batch_formula():
-    assert erl.dynamic_batch_size(0, 1_000_000) == 32
-    assert erl.dynamic_batch_size(10_000, 1_000_000) == 34  # int(2.56) + 32
-    assert erl.dynamic_batch_size(500_000, 1_000_000) == 160
-    assert erl.dynamic_batch_size(1_000_000, 1_000_000) == 288
-    assert erl.dynamic_batch_size(50, 100, batch_size=64) == 64
+@BOTH
+def test_dynamic_batch_formula(script):
+    assert script.dynamic_batch_size(0, 1_000_000) == 32
+    assert script.dynamic_batch_size(10_000, 1_000_000) == 34  # int(2.56) + 32
+    assert script.dynamic_batch_size(500_000, 1_000_000) == 160
+    assert script.dynamic_batch_size(1_000_000, 1_000_000) == 288
+    assert script.dynamic_batch_size(50, 100, batch_size=64) == 64
 
 
 # ---------------------------------------------------------------- networks
@@ -192,9 +247,10 @@ def test_tanh_log_std_lies_in_cleanrl_bounds_and_starts_at_its_midpoint():
     assert torch.allclose(clamped(torch.randn(1, 4, 3))[1], torch.tensor(0.0))  # authors': std 1 at zero
 
 
-def test_population_forward_is_each_member_alone():
+@BOTH
+def test_population_forward_is_each_member_alone(script):
     torch.manual_seed(0)
-    population = erl.Actor(4, 3, 2, 8, [-1, -1], [1, 1])
+    population = new_actor(script, 4, 3, 2, 8)
     obs = torch.randn(4, 6, 3)
     noise = torch.randn(4, 6, 2)
     together = population.sample(obs, noise)[0]
@@ -204,13 +260,12 @@ def test_population_forward_is_each_member_alone():
 
 
 # ---------------------------------------------------------------- population
-def make_population(n=4, obs_dim=3, act_dim=2, hidden=32, seed=0):
+def make_population(script=erl, n=4, obs_dim=3, act_dim=2, hidden=32, seed=0):
     torch.manual_seed(seed)
-    population = erl.Actor(n, obs_dim, act_dim, hidden, [-1] * act_dim, [1] * act_dim)
-    rl_actor = erl.Actor(1, obs_dim, act_dim, hidden, [-1] * act_dim, [1] * act_dim)
-    buffer = erl.ReplayBuffer(500, obs_dim, act_dim, 15, torch.device("cpu"))
-    buffer.add(np.random.randn(500, obs_dim), np.random.randn(500, obs_dim), np.zeros((500, act_dim)),
-               np.zeros(500), np.zeros(500))
+    population, rl_actor = new_actor(script, n, obs_dim, act_dim, hidden), new_actor(script, 1, obs_dim, act_dim, hidden)
+    buffer = new_buffer(script, 500, obs_dim, act_dim, 15)
+    add_rows(script, buffer, np.random.randn(500, obs_dim), np.random.randn(500, obs_dim), np.zeros((500, act_dim)),
+             np.zeros(500), np.zeros(500))
     return population, rl_actor, buffer
 
 
@@ -227,18 +282,19 @@ def distance(population, m, teacher, teacher_member, states, noise):
 
 
 @pytest.mark.parametrize("noise", ["independent", "shared"])
-def test_distillation_lowers_the_student_teacher_distance_and_leaves_the_elite_alone(noise):
+@BOTH
+def test_distillation_lowers_the_student_teacher_distance_and_leaves_the_elite_alone(script, noise):
     """Shared noise matches the whole action distribution; independent noise (the authors') matches the mean
     actions and shrinks the student's spread, since the spread of both samples is part of its loss."""
-    population, rl_actor, buffer = make_population()
-    optimizer = erl.PerMemberAdam(population.parameters(), lr=1e-3)
+    population, rl_actor, buffer = make_population(script)
+    optimizer = script.PerMemberAdam(population.parameters(), lr=1e-3)
     states, noise_z = torch.randn(1, 256, 3), torch.randn(1, 256, 2)
     noise_z = noise_z if noise == "shared" else torch.zeros_like(noise_z)
     students, teacher_is_elite, elite = [1, 2, 3], np.array([False, True, False]), 0
     before = [distance(population, 1, rl_actor, 0, states, noise_z),
               distance(population, 2, population, 0, states, noise_z)]
     elite_before = member_params(population, elite)
-    first, last = erl.distill(population, students, teacher_is_elite, elite, rl_actor, buffer, optimizer,
+    first, last = run_distill(script, population, students, teacher_is_elite, elite, rl_actor, buffer, optimizer,
                               steps=60, batch_size=64, noise=noise)
     after = [distance(population, 1, rl_actor, 0, states, noise_z),
              distance(population, 2, population, 0, states, noise_z)]
@@ -249,11 +305,12 @@ def test_distillation_lowers_the_student_teacher_distance_and_leaves_the_elite_a
     assert population.fc1.weight.grad[students].abs().sum() > 0 and population.fc1.weight.grad[elite].abs().sum() == 0
 
 
-def test_per_member_adam_matches_torch_adam_and_resets_per_member():
+@BOTH
+def test_per_member_adam_matches_torch_adam_and_resets_per_member(script):
     torch.manual_seed(0)
     stacked = nn.Parameter(torch.randn(3, 4, 5))
     single = nn.Parameter(stacked[1].detach().clone())
-    mine, reference = erl.PerMemberAdam([stacked], lr=1e-2), torch.optim.Adam([single], lr=1e-2)
+    mine, reference = script.PerMemberAdam([stacked], lr=1e-2), torch.optim.Adam([single], lr=1e-2)
     for _ in range(5):
         g = torch.randn(4, 5)
         stacked.grad = torch.zeros(3, 4, 5)
@@ -275,19 +332,21 @@ def set_known_gradients(population, seed=1):
 
 
 @pytest.mark.parametrize("mutation", ["distill", "distill-authors", "gaussian", "none"])
-def test_each_mutation_formula(mutation):
-    population, _, _ = make_population()
+@BOTH
+def test_each_mutation_formula(script, mutation):
+    population, _, _ = make_population(script)
     set_known_gradients(population)
     before = [p.detach().clone() for p in population.parameters()]
     students, scale = [1, 3], 0.1
     torch.manual_seed(123)
-    size = erl.mutate(population, students, mutation, scale)
+    size = script.mutate(population, students, mutation, scale)
     # replay the formula by hand with the same noise
     torch.manual_seed(123)
     names = dict(population.named_parameters())
-    touched = {"distill": ["fc1.weight", "fc2.weight", "mean_head.weight", "log_std_head.weight"],
-               "gaussian": ["fc1.weight", "fc2.weight", "mean_head.weight", "log_std_head.weight"],
-               "distill-authors": ["log_std_head.weight"], "none": []}[mutation]
+    matrices = (["embed.weight"] if script is pixels else []) + ["fc1.weight", "fc2.weight", "mean_head.weight",
+                                                                 "log_std_head.weight"]  # pixels: a head's embedding
+    touched = {"distill": matrices, "gaussian": matrices, "distill-authors": ["log_std_head.weight"],
+               "none": []}[mutation]
     expected = {name: p.detach().clone() for name, p in zip(names, before)}
     for name in touched:
         w, g = expected[name][students], names[name].grad[students]
@@ -308,41 +367,45 @@ def test_each_mutation_formula(mutation):
     assert (size > 0).all() if mutation != "none" else (size == 0).all()
 
 
-def test_selection_keeps_the_elite_and_replaces_with_copies_of_elite_then_rl_actor():
-    population, rl_actor, _ = make_population(n=5)
+@BOTH
+def test_selection_keeps_the_elite_and_replaces_with_copies_of_elite_then_rl_actor(script):
+    population, rl_actor, _ = make_population(script, n=5)
     fitness = np.array([1.0, 9.0, 3.0, -2.0, 0.0])
-    elites, survivors, replaced = erl.select_next_generation(fitness, 1, 3, np.random.default_rng(0))
+    elites, survivors, replaced = script.select_next_generation(fitness, 1, 3, np.random.default_rng(0))
     assert elites == [1]
     assert sorted(survivors + replaced) == [0, 2, 3, 4] and not set(survivors) & set(replaced)
     assert replaced, "with 4 tournaments among 5, someone is not picked for this seed"
-    optimizer = erl.PerMemberAdam(population.parameters(), lr=1e-3)
-    erl.refill_population(population, rl_actor, elites, replaced, optimizer)
+    optimizer = script.PerMemberAdam(population.parameters(), lr=1e-3)
+    script.refill_population(population, rl_actor, elites, replaced, optimizer)
     assert all(torch.equal(a, b) for a, b in zip(member_params(population, replaced[0]), member_params(population, 1)))
     for m in replaced[1:]:
         assert all(torch.equal(a, b) for a, b in zip(member_params(population, m), member_params(rl_actor, 0)))
 
 
-def test_tournament_winners_are_better_ranked_on_average():
+@BOTH
+def test_tournament_winners_are_better_ranked_on_average(script):
     rng = np.random.default_rng(0)
     fitness = np.arange(10.0)  # member 9 is best
     counts = np.zeros(10)
     for _ in range(500):
-        _, survivors, _ = erl.select_next_generation(fitness, 1, 3, rng)
+        _, survivors, _ = script.select_next_generation(fitness, 1, 3, rng)
         counts[survivors] += 1
     assert counts[9] == 0  # the elite is never listed as a survivor: it is kept apart
     assert counts[8] > counts[4] > counts[0]
 
 
-def test_the_elite_survives_a_generation_unchanged():
-    population, rl_actor, buffer = make_population(n=5)
-    optimizer = erl.PerMemberAdam(population.parameters(), lr=1e-4)
+@BOTH
+def test_the_elite_survives_a_generation_unchanged(script):
+    population, rl_actor, buffer = make_population(script, n=5)
+    optimizer = script.PerMemberAdam(population.parameters(), lr=1e-4)
     fitness = np.array([0.0, 1.0, 5.0, 2.0, 3.0])
-    elites, survivors, replaced = erl.select_next_generation(fitness, 1, 3, np.random.default_rng(1))
+    elites, survivors, replaced = script.select_next_generation(fitness, 1, 3, np.random.default_rng(1))
     elite_before = member_params(population, elites[0])
-    erl.refill_population(population, rl_actor, elites, replaced, optimizer)
+    script.refill_population(population, rl_actor, elites, replaced, optimizer)
     students = survivors + replaced
-    erl.distill(population, students, np.array([True] * len(students)), elites[0], rl_actor, buffer, optimizer, 3, 16)
-    erl.mutate(population, students, "distill", 0.1)
+    run_distill(script, population, students, np.array([True] * len(students)), elites[0], rl_actor, buffer,
+                optimizer, 3, 16)
+    script.mutate(population, students, "distill", 0.1)
     assert elites == [2]
     assert all(torch.equal(a, b) for a, b in zip(elite_before, member_params(population, 2)))
     assert not all(torch.equal(a, b) for a, b in zip(member_params(population, students[0]), elite_before))

@@ -1,7 +1,6 @@
 """The pixel script: augmentation, frame-stack buffer, action repeat, the components it shares with the state script,
 and tiny end-to-end runs on cartpole-swingup."""
 import glob
-import inspect
 import json
 import os
 import signal
@@ -16,7 +15,6 @@ import torch
 import torch.nn.functional as F
 
 pytest.importorskip("dm_control")
-import erltd_continuous as state  # noqa: E402
 import erltd_drq_pixels as pixels  # noqa: E402
 from conftest import ROOT, assert_one_line_error  # noqa: E402
 
@@ -170,20 +168,67 @@ def test_action_repeat_sums_rewards_and_renders_once_per_agent_step():
     assert pixels.DMCPixels("walker-walk", 0, size=32, fast_render=True).action_repeat == 2
 
 
-def test_shared_components_are_the_state_scripts_own():
-    for name in ["fail", "keep_freed_memory_in_the_heap", "EnsembleLinear", "copy_member", "dynamic_batch_size",
-                 "ensemble_spread", "overestimation_penalty", "truncated_variance_penalty", "next_state_value",
-                 "bellman_target", "PerMemberAdam", "select_next_generation", "refill_population", "mutate"]:
-        assert inspect.getsource(getattr(pixels, name)) == inspect.getsource(getattr(state, name)), name
-    q_next, history_std = torch.randn(4, 32) * 3, torch.rand(32)
-    for backup in ["tv", "mean", "var", "min"]:
-        sigma = pixels.ensemble_spread(q_next)
-        a = pixels.next_state_value(q_next, sigma, history_std, backup)
-        b = state.next_state_value(q_next, state.ensemble_spread(q_next), history_std, backup)
-        assert all(torch.equal(x, y) for x, y in zip(a, b))
-    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
-    fitness = np.random.default_rng(0).normal(size=7)
-    assert pixels.select_next_generation(fitness, 1, 3, rng_a) == state.select_next_generation(fitness, 1, 3, rng_b)
+def tiny_learner(**overrides):
+    args = pixels.Args(**{**dict(num_q=2, critic_hidden=16, critic_layers=1, actor_hidden=16, feature_dim=4),
+                          **overrides})
+    buffer = pixels.FrameStackReplayBuffer(10, (3, 16, 16), 1, 2, 15, torch.device("cpu"), 100)
+    return pixels.EnsembleDrQ((3, 16, 16), 2, -np.ones(2), np.ones(2), args, buffer, torch.device("cpu"))
+
+
+@pytest.mark.parametrize("overrides, takes_min", [(dict(backup="min"), True), (dict(backup="tv"), False),
+                                                  (dict(backup="min", actor_q="mean"), False),
+                                                  (dict(backup="tv", actor_q="min"), True)])
+def test_drq_mode_actor_maximises_the_min_of_the_heads_and_erltd_their_mean(overrides, takes_min):
+    """With head 0 lifted by 6 over head 1, min_k Q = Q_1 and mean_k Q = Q_1 + 3: the loss tells which one the
+    actor maximises (DrQ: the min of its two heads, for --backup min; the authors' ERL-TD: the mean)."""
+    learner = tiny_learner(**overrides)
+    with torch.no_grad():
+        for layer in [*learner.critic.hidden, learner.critic.out]:  # head 0 := head 1
+            layer.weight[0].copy_(layer.weight[1]), layer.bias[0].copy_(layer.bias[1])
+        learner.critic.out.bias[0] += 6.0
+    obs = torch.randint(0, 256, (8, 3, 16, 16), dtype=torch.uint8)
+    torch.manual_seed(0)
+    loss = learner.actor_loss(obs, torch.tensor(0.1))[0]
+    learner.critic.out.bias.data[0] = learner.critic.out.bias.data[1]  # both heads equal: min = mean
+    torch.manual_seed(0)
+    equal_heads = learner.actor_loss(obs, torch.tensor(0.1))[0]
+    assert (loss - equal_heads).item() == pytest.approx(0.0 if takes_min else -3.0, abs=1e-4)
+
+
+def test_the_critic_loss_sums_the_heads_and_the_shifts_as_drq():
+    learner = tiny_learner(num_q=3, num_augmentations=2)
+    obs, actions = torch.randint(0, 256, (8, 3, 16, 16), dtype=torch.uint8), torch.rand(8, 2) * 2 - 1
+    target = torch.randn(8)
+    torch.manual_seed(0)
+    loss = learner.critic_loss(obs, actions, target)[0]
+    torch.manual_seed(0)
+    expected = 0.0
+    for _ in range(2):  # DrQ: mse(Q1, y) + mse(Q2, y) for each shift of s
+        q = learner.critic(pixels.random_shift(obs), actions)
+        expected = expected + sum(F.mse_loss(q[k], target) for k in range(3))
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
+
+
+def test_drq_initialisation_is_orthogonal_with_zero_biases_and_delta_orthogonal_convs():
+    learner = tiny_learner(num_q=3)
+    for name, m in learner.critic.named_modules():
+        if isinstance(m, torch.nn.Conv2d):
+            centre = m.weight[:, :, 1, 1].reshape(m.weight.shape[0], -1)
+            rows = centre if centre.shape[0] <= centre.shape[1] else centre.T
+            assert torch.allclose(rows @ rows.T, 2.0 * torch.eye(len(rows)), atol=1e-4), name  # ReLU gain sqrt 2
+            off_centre = m.weight.detach().clone()
+            off_centre[:, :, 1, 1] = 0
+            assert off_centre.abs().sum() == 0 and m.bias.abs().sum() == 0, name
+    for module in (learner.critic, learner.actor):
+        for name, m in module.named_modules():
+            if isinstance(m, (pixels.EnsembleLinear, torch.nn.Linear)):
+                for weight in (m.weight if isinstance(m, pixels.EnsembleLinear) else [m.weight]):
+                    small = weight if weight.shape[0] <= weight.shape[1] else weight.T
+                    assert torch.allclose(small @ small.T, torch.eye(len(small)), atol=1e-4), name
+                assert m.bias.abs().sum() == 0, name
+    assert all(torch.equal(a, b) for a, b in zip(learner.critic.parameters(), learner.critic_target.parameters()))
+    torch_init = tiny_learner(num_q=3, init="torch")
+    assert torch_init.critic.out.bias.abs().sum() > 0
 
 
 def tiny_args(**overrides):
