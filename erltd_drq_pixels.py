@@ -48,6 +48,8 @@ class Args:
     """record videos of the evaluation episodes of the first evaluation env (under `videos/`, 84x84 frames)"""
     save_model: bool = False
     """save the RL actor, the population (with the elite's index) and the critics to `runs/<run>/erltd.pt` at the end"""
+    evaluate_checkpoint: Optional[str] = None
+    """path of a `--save-model` checkpoint: evaluate its RL actor and elite for `--eval-episodes` episodes and exit"""
     log_dir: str = "runs"
     """folder of the TensorBoard runs"""
     print_freq: int = 10_000
@@ -163,6 +165,8 @@ class Args:
     """evaluate the RL actor and the elite every this many frames (0: only at the end)"""
     eval_episodes: int = 10
     """deterministic episodes per evaluation, played side by side"""
+    bias_eval_freq: int = 20_000
+    """measure the critics' bias against Monte-Carlo returns every this many frames (0: never)"""
 
 
 def validate_args(args: Args) -> None:
@@ -170,7 +174,7 @@ def validate_args(args: Args) -> None:
     sizes = dict(total_timesteps=1, buffer_size=1, batch_size=1, num_q=1, critic_hidden=1, critic_layers=1,
                  actor_hidden=1, var_history=2, episodes_per_member=1, distill_batch_size=1, eval_episodes=1,
                  policy_frequency=1, tournament_size=1, redq_subset=1, num_elites=1, learning_starts=-1, pop_size=0,
-                 distill_steps=0, eval_freq=0, threads=0, print_freq=0, checkpoint_freq=0, action_repeat=0, frame_stack=1,
+                 distill_steps=0, eval_freq=0, bias_eval_freq=0, threads=0, print_freq=0, checkpoint_freq=0, action_repeat=0, frame_stack=1,
                  image_size=16, feature_dim=1, num_augmentations=1)
     for name, least in sizes.items():
         if getattr(args, name) < least:
@@ -213,9 +217,14 @@ class DMCPixels:
     `episode_frames`-th agent step a time-out (truncated, the target bootstraps)."""
 
     def __init__(self, env_id: str, seed: int, action_repeat: int = 0, frame_stack: int = 3, size: int = 84,
-                 fast_render: bool = False):
+                 fast_render: bool = False, extra_agent_steps: int = 0):
         domain, task = parse_env_id(env_id)
         self.env = import_suite().load(domain, task, task_kwargs={"random": seed})
+        if extra_agent_steps:  # the Q-bias env: its episodes run on past the time limit (Monte-Carlo tails)
+            limit = getattr(self.env, "_step_limit", math.inf)
+            self.env = import_suite().load(domain, task, task_kwargs={"random": seed, "time_limit": (
+                (limit if math.isfinite(limit) else 1000) + extra_agent_steps * (action_repeat or ACTION_REPEAT.get(
+                    domain, 1))) * self.env.control_timestep()})
         self.action_repeat = action_repeat or ACTION_REPEAT.get(domain, 1)
         self.size, self.camera_id = size, CAMERA_ID.get(domain, 0)
         spec = self.env.action_spec()
@@ -297,9 +306,10 @@ def parse_env_id(env_id: str):
     return domain, task
 
 
-def make_env(args: Args, seed: int, video_dir: Optional[str] = None) -> DMCPixels:
+def make_env(args: Args, seed: int, video_dir: Optional[str] = None, extra_agent_steps: int = 0) -> DMCPixels:
     try:
-        env = DMCPixels(args.env_id, seed, args.action_repeat, args.frame_stack, args.image_size, args.fast_render)
+        env = DMCPixels(args.env_id, seed, args.action_repeat, args.frame_stack, args.image_size, args.fast_render,
+                        extra_agent_steps)
         env.reset()
     except Exception as error:  # no usable OpenGL: say what to set or install, not a trace from inside mujoco
         if any(word in f"{type(error).__name__} {error}".lower() for word in ("gl", "render", "display", "context")):
@@ -946,9 +956,11 @@ def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, buffer=No
     return returns, frames, rows
 
 
-def actor_policy(actor: Actor, encode, device, deterministic: bool, members=None, one_member_per_env: bool = False):
+def actor_policy(actor: Actor, encode, device, deterministic: bool, members=None, one_member_per_env: bool = False,
+                 generator: Optional[torch.Generator] = None):
     """Wrap an Actor as a `play_episodes` policy on pixels: one encoder pass for all envs, then env i is played by
-    member i, or all envs by one actor."""
+    member i, or all envs by one actor. Sampled actions draw their noise from `generator` when one is given
+    (diagnostics), else from torch's global state."""
 
     @torch.no_grad()
     def policy(obs):
@@ -957,7 +969,9 @@ def actor_policy(actor: Actor, encode, device, deterministic: bool, members=None
         if deterministic:
             chosen = actor.deterministic_action(features, members)
         else:
-            chosen = actor.sample(features, members=members)[0]
+            noise = None if generator is None else torch.randn(
+                *features.shape[:-1], actor.action_scale.shape[0], generator=generator, device=device)
+            chosen = actor.sample(features, noise, members)[0]
         return (chosen[:, 0] if one_member_per_env else chosen[0]).cpu().numpy()
 
     return policy
@@ -967,6 +981,41 @@ def evaluate(actor: Actor, encode, envs, device, members=None) -> float:
     """Mean return of deterministic episodes, one per evaluation env, played side by side."""
     returns, _, _ = play_episodes(envs, actor_policy(actor, encode, device, deterministic=True, members=members))
     return float(np.mean([r[0] for r in returns]))
+
+
+@torch.no_grad()
+def q_bias(actor: Actor, critic: EnsembleCritic, encode, env, gamma: float, device, generator=None, keep=None):
+    """Paper Fig. 2 and 4: mean_k Q_k(s, a) minus the discounted Monte-Carlo return of the current (stochastic)
+    policy from each visited (s, a) of one episode. States closer to a time-limit cut than the horizon where
+    gamma^h < 0.01 are left out, since their return is truncated (gamma = 1: every state of a cut episode; gamma = 0:
+    none); DMC's episodes are shorter than that horizon, so `env` runs on past the time limit and only the first
+    `keep` states (a training episode) are measured. The policy's noise comes from `generator`. Returns
+    (bias, bias / |mean return|) or None."""
+    visited = []
+    on_step = lambda ids, obs, next_obs, actions, rewards, terminated, first: visited.append(
+        (obs[0], actions[0], rewards[0], terminated[0]))
+    play_episodes([env], actor_policy(actor, encode, device, deterministic=False, generator=generator),
+                  on_step=on_step)
+    rewards = np.array([v[2] for v in visited])
+    returns, g = np.zeros(len(rewards)), 0.0
+    for t in reversed(range(len(rewards))):
+        g = rewards[t] + gamma * g
+        returns[t] = g
+    if visited[-1][3] or gamma == 0.0:
+        cut = 0
+    else:
+        cut = len(rewards) if gamma >= 1.0 else math.ceil(math.log(0.01) / math.log(gamma))
+    horizon = min(len(rewards) - cut, keep or len(rewards))
+    if horizon <= 0:
+        return None
+    q = []
+    for start in range(0, horizon, 256):  # the critic on at most 256 frame stacks at a time
+        rows = visited[start:min(start + 256, horizon)]
+        obs = torch.as_tensor(np.stack([v[0] for v in rows]), device=device)
+        actions = torch.as_tensor(np.stack([v[1] for v in rows]), dtype=torch.float32, device=device)
+        q.append(critic(obs, actions).mean(0).cpu().numpy())
+    bias = float(np.mean(np.concatenate(q) - returns[:horizon]))
+    return bias, bias / max(abs(float(np.mean(returns[:horizon]))), 1e-6)
 
 
 # ---------------------------------------------------------------- checkpoints: models, training state, resume
@@ -1031,20 +1080,22 @@ def task_random(env) -> np.random.RandomState:
     return env.env.task.random
 
 
-def random_states(rng: np.random.Generator, envs) -> dict:
-    """Every random state a run draws from: python, numpy (global and the EA's Generator), torch CPU and CUDA, and
-    each DMC task's random state."""
+def random_states(rng: np.random.Generator, bias_generator: torch.Generator, envs) -> dict:
+    """Every random state a run draws from: python, numpy (global and the EA's Generator), torch CPU and CUDA, the
+    Q-bias generator, and each DMC task's random state."""
     as_lists = lambda state: (state[0], state[1].tolist(), *state[2:])
     return {"python": random.getstate(), "numpy": as_lists(np.random.get_state()), "rng": rng.bit_generator.state,
-            "torch": torch.get_rng_state(), "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+            "torch": torch.get_rng_state(), "bias": bias_generator.get_state(), "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
             "envs": [as_lists(task_random(env).get_state()) for env in envs]}
 
 
-def set_random_states(states: dict, rng: np.random.Generator, envs) -> None:
+def set_random_states(states: dict, rng: np.random.Generator, bias_generator: torch.Generator, envs) -> None:
     as_arrays = lambda state: (state[0], np.array(state[1], dtype=np.uint32), *state[2:])
     random.setstate(states["python"])
     np.random.set_state(as_arrays(states["numpy"]))
     rng.bit_generator.state = states["rng"]
+    if "bias" in states:  # checkpoints written before the pixel script had the Q-bias diagnostic lack it
+        bias_generator.set_state(states["bias"])
     torch.set_rng_state(states["torch"])
     if states["cuda"] and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(states["cuda"])
@@ -1100,10 +1151,10 @@ def strict_json(value):
     return value
 
 
-def load_checkpoint(path, device="cpu"):
-    """Load a --save-model checkpoint safely (weights_only=True); returns (rl_actor, elite_actor or None, critic
-    with the encoder, the run's arguments as a dict)."""
-    ckpt = read_checkpoint(path, "checkpoint")
+def load_checkpoint(path, device="cpu", flag="checkpoint"):
+    """Load a --save-model (or training) checkpoint safely (weights_only=True); returns (rl_actor, elite_actor or
+    None, critic with the encoder, the run's arguments as a dict). `flag` names the file in the one-line errors."""
+    ckpt = read_checkpoint(path, flag)
     args = ckpt["args"]
     critic = EnsembleCritic(args["num_q"], ckpt["obs_shape"], ckpt["act_dim"], args["critic_hidden"],
                             args["critic_layers"], args["feature_dim"]).to(device)
@@ -1119,6 +1170,20 @@ def load_checkpoint(path, device="cpu"):
         elite = new_actor(1)
         copy_member(elite, 0, population, ckpt["elite_index"])
     return rl_actor, elite, critic, args
+
+
+def evaluate_checkpoint(args: Args) -> dict:
+    rl_actor, elite, critic, saved = load_checkpoint(args.evaluate_checkpoint, flag="--evaluate-checkpoint")
+    known = {k: v for k, v in saved.items() if k in asdict(Args())}
+    run = Args(**{**known, "evaluate_checkpoint": None, "fast_render": args.fast_render})  # its env and image size
+    envs = [make_env(run, args.seed + 10_000 + j) for j in range(args.eval_episodes)]
+    encode = lambda obs: critic.encoder(obs)
+    with torch.no_grad():
+        result = {"rl_return": evaluate(rl_actor, encode, envs, "cpu")}
+        if elite is not None:
+            result["elite_return"] = evaluate(elite, encode, envs, "cpu")
+    print("evaluation " + json.dumps(strict_json(result)))
+    return result
 
 
 # ---------------------------------------------------------------- one generation of the population
@@ -1216,12 +1281,14 @@ def unique_run_name(log_dir: str, base: str) -> str:
 
 # ---------------------------------------------------------------- training loop
 COUNTERS = ("global_step", "rl_frames", "pop_frames_total", "generation", "elite", "owed_updates", "owed_batch",
-            "next_eval", "next_print", "next_checkpoint", "checkpoint_step", "eval_history", "last_eval")
+            "next_eval", "next_bias", "next_print", "next_checkpoint", "checkpoint_step", "eval_history", "last_eval")
 
 
 def main(args: Args) -> dict:
     validate_args(args)
     parse_env_id(args.env_id)
+    if args.evaluate_checkpoint:
+        return evaluate_checkpoint(args)
     ckpt = None
     if args.resume:  # the checkpoint's arguments and run folder
         args, ckpt, checkpoint_path = resumed_args(args)
@@ -1241,6 +1308,7 @@ def main(args: Args) -> dict:
     keep_freed_memory_in_the_heap()
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     rng = np.random.default_rng(args.seed)  # the EA's and the random phase's draws
+    bias_generator = torch.Generator(device=device).manual_seed(args.seed + 20_000)  # diagnostics: not training's
 
     env = make_env(args, args.seed)
     repeat = env.action_repeat  # frames are counted in environment steps, as in the paper
@@ -1254,7 +1322,9 @@ def main(args: Args) -> dict:
     video_dir = f"videos/{run_name}" if args.capture_video else None
     eval_envs = [make_env(args, args.seed + 10_000 + j, video_dir if j == 0 else None)
                  for j in range(args.eval_episodes)]
-    all_envs = [env, *pop_envs, *eval_envs]
+    bias_tail = math.ceil(math.log(0.01) / math.log(args.gamma)) if 0 < args.gamma < 1 else 0  # gamma^tail = 1%
+    bias_env = make_env(args, args.seed + 20_000, extra_agent_steps=bias_tail) if args.bias_eval_freq else None
+    all_envs = [env, *pop_envs, *eval_envs] + ([bias_env] if bias_env else [])
 
     buffer = FrameStackReplayBuffer(args.buffer_size, (3, args.image_size, args.image_size), args.frame_stack,
                                     act_dim, args.var_history, device, env.episode_frames,
@@ -1273,7 +1343,7 @@ def main(args: Args) -> dict:
     rl_policy = actor_policy(drq.actor, encode, device, deterministic=False)
 
     global_step, rl_frames, pop_frames_total, generation, elite, owed_updates, owed_batch = 0, 0, 0, 0, None, 0, 0
-    next_eval, next_print = args.eval_freq or math.inf, args.print_freq or math.inf
+    next_eval, next_bias, next_print = args.eval_freq or math.inf, args.bias_eval_freq or math.inf, args.print_freq or math.inf
     next_checkpoint, checkpoint_step, eval_history, last_eval = args.checkpoint_freq or math.inf, None, [], math.nan
     if ckpt is not None:  # --resume: every piece of the training state as it was at the checkpoint
         drq.load_state_dict(ckpt["drq"])
@@ -1281,9 +1351,10 @@ def main(args: Args) -> dict:
         if population is not None:
             population.load_state_dict(ckpt["population"])
             distill_optimizer.load_state_dict(ckpt["distill_optimizer"])
-        set_random_states(ckpt["random_states"], rng, all_envs)
-        (global_step, rl_frames, pop_frames_total, generation, elite, owed_updates, owed_batch, next_eval,
-         next_print, next_checkpoint, checkpoint_step, eval_history, last_eval) = (ckpt["counters"][k] for k in COUNTERS)
+        set_random_states(ckpt["random_states"], rng, bias_generator, all_envs)
+        (global_step, rl_frames, pop_frames_total, generation, elite, owed_updates, owed_batch, next_eval, next_bias,
+         next_print, next_checkpoint, checkpoint_step, eval_history, last_eval) = (
+            {"next_bias": next_bias, **ckpt["counters"]}[k] for k in COUNTERS)
         print(f"resumed {run_name} at frame {global_step}", flush=True)
     writer = SummaryWriter(run_dir, purge_step=global_step if ckpt is not None else None)  # no duplicate steps
     if ckpt is None:
@@ -1292,8 +1363,8 @@ def main(args: Args) -> dict:
     start_time, learning_start_time, learning_start_step, last_print = time.time(), None, None, (global_step, time.time())
 
     def evaluate_and_report(final: bool = False) -> None:
-        """Evaluation and the progress line, whichever is due at `global_step` (the evaluation at the end)."""
-        nonlocal next_eval, next_print, learning_start_time, learning_start_step, last_eval, last_print
+        """Evaluation, Q bias and the progress line, whichever is due at `global_step` (all of them at the end)."""
+        nonlocal next_eval, next_bias, next_print, learning_start_time, learning_start_step, last_eval, last_print
         if learning_start_time is None and global_step >= learning_starts:
             learning_start_time, learning_start_step = time.time(), global_step
         if global_step >= next_eval or (final and (not eval_history or eval_history[-1]["frames"] != global_step)):
@@ -1309,6 +1380,14 @@ def main(args: Args) -> dict:
             eval_history.append(record)
             while next_eval <= global_step:
                 next_eval += args.eval_freq
+        if global_step >= next_bias and buffer.size >= learning_starts // repeat:
+            bias = q_bias(drq.actor, drq.critic, encode, bias_env, args.gamma, device, bias_generator,
+                          keep=env.episode_frames)
+            if bias is not None:
+                writer.add_scalar("q/bias", bias[0], global_step)
+                writer.add_scalar("q/normalized_bias", bias[1], global_step)
+            while next_bias <= global_step:
+                next_bias += args.bias_eval_freq
         if global_step >= next_print:  # ETA from the learning phase's speed: the random phase is much faster
             if learning_start_time is None or global_step == learning_start_step:
                 eta = "after the random phase"
@@ -1348,11 +1427,11 @@ def main(args: Args) -> dict:
                 next_checkpoint += args.checkpoint_freq
             checkpoint_step = global_step
             counters = dict(zip(COUNTERS, (global_step, rl_frames, pop_frames_total, generation, elite, owed_updates,
-                                           owed_batch, next_eval, next_print, next_checkpoint, checkpoint_step,
-                                           eval_history, last_eval)))
+                                           owed_batch, next_eval, next_bias, next_print, next_checkpoint,
+                                           checkpoint_step, eval_history, last_eval)))
             write_checkpoint(checkpoint_path, {
                 **model_state(drq, population, elite, obs_shape, act_dim, args), "counters": counters,
-                "drq": drq.state_dict(), "buffer": buffer.state_dict(), "random_states": random_states(rng, all_envs),
+                "drq": drq.state_dict(), "buffer": buffer.state_dict(), "random_states": random_states(rng, bias_generator, all_envs),
                 "distill_optimizer": None if population is None else distill_optimizer.state_dict()})
             print(f"checkpoint at frame {global_step}: {checkpoint_path} ({os.path.getsize(checkpoint_path):,} bytes)",
                   flush=True)

@@ -447,26 +447,33 @@ def constant_critic(value):
     return critic
 
 
-def test_q_bias_against_hand_computed_monte_carlo_returns():
-    actor = erl.Actor(1, 3, 2, 8, [-1, -1], [1, 1])
+@BOTH
+def test_q_bias_against_hand_computed_monte_carlo_returns(script):
+    actor = new_actor(script, 1, 3, 2, 8)
+    encode = (lambda obs: obs.float(),) if script is pixels else ()  # pixels: the encoder's features of obs
+    q_bias = lambda critic, env, gamma, device: script.q_bias(actor, critic, *encode, env, gamma, device)
     gamma = 0.5
     # terminated after 3 steps: every state counts; returns 1.75, 1.5, 1
-    bias, normalized = erl.q_bias(actor, constant_critic(5.0), ConstantRewardEnv(terminate_at=3), gamma, "cpu")
+    bias, normalized = q_bias(constant_critic(5.0), ConstantRewardEnv(terminate_at=3), gamma, "cpu")
     assert bias == pytest.approx(5.0 - np.mean([1.75, 1.5, 1.0]))
     assert normalized == pytest.approx(bias / np.mean([1.75, 1.5, 1.0]))
     # truncated after 10 steps: the last ceil(log 0.01 / log 0.5) = 7 states have cut returns and are left out
-    bias, _ = erl.q_bias(actor, constant_critic(0.0), ConstantRewardEnv(truncate_at=10), gamma, "cpu")
+    bias, _ = q_bias(constant_critic(0.0), ConstantRewardEnv(truncate_at=10), gamma, "cpu")
     kept = [sum(gamma ** k for k in range(10 - t)) for t in range(3)]
     assert bias == pytest.approx(-np.mean(kept))
     # too short to keep any state
-    assert erl.q_bias(actor, constant_critic(0.0), ConstantRewardEnv(truncate_at=5), gamma, "cpu") is None
+    assert q_bias(constant_critic(0.0), ConstantRewardEnv(truncate_at=5), gamma, "cpu") is None
     # gamma = 1: a cut episode's returns are all truncated; a terminated one counts (returns 3, 2, 1)
-    assert erl.q_bias(actor, constant_critic(0.0), ConstantRewardEnv(truncate_at=5), 1.0, "cpu") is None
-    bias, _ = erl.q_bias(actor, constant_critic(5.0), ConstantRewardEnv(terminate_at=3), 1.0, "cpu")
+    assert q_bias(constant_critic(0.0), ConstantRewardEnv(truncate_at=5), 1.0, "cpu") is None
+    bias, _ = q_bias(constant_critic(5.0), ConstantRewardEnv(terminate_at=3), 1.0, "cpu")
     assert bias == pytest.approx(5.0 - 2.0)
     # gamma = 0: the return is the reward, even at a cut, so every state counts
-    bias, _ = erl.q_bias(actor, constant_critic(5.0), ConstantRewardEnv(truncate_at=4), 0.0, "cpu")
+    bias, _ = q_bias(constant_critic(5.0), ConstantRewardEnv(truncate_at=4), 0.0, "cpu")
     assert bias == pytest.approx(4.0)
+    if script is pixels:  # DMC: the env runs on past the training time limit, and only its first `keep` states count
+        bias, _ = pixels.q_bias(actor, constant_critic(0.0), *encode, ConstantRewardEnv(truncate_at=10), gamma, "cpu",
+                                keep=2)
+        assert bias == pytest.approx(-np.mean(kept[:2]))
 
 
 # ---------------------------------------------------------------- one generation's wiring (run_generation)

@@ -242,7 +242,7 @@ def tiny_args(**overrides):
 
 def test_smoke_run_with_population_counts_env_frames(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # --capture-video writes under ./videos
-    s = pixels.main(tiny_args(save_model=True, capture_video=True))
+    s = pixels.main(tiny_args(save_model=True, capture_video=True, bias_eval_freq=1600))
     assert s["action_repeat"] == 8 and s["frames"] == 2400
     assert s["population_frames"] > 0 and s["rl_frames"] + s["population_frames"] == s["frames"]
     assert s["generations"] >= 1 and np.isfinite(s["final_return"])
@@ -250,6 +250,13 @@ def test_smoke_run_with_population_counts_env_frames(tmp_path, monkeypatch):
     assert elite is not None and saved["env_id"] == "cartpole-swingup" and critic.num_q == 3
     path = os.path.abspath(s["model_path"])  # the state script names the script that wrote it
     assert_one_line_error("erltd_continuous.py", ["--evaluate-checkpoint", path], "is a checkpoint of erltd_drq_pixels.py")
+    evaluation = pixels.main(pixels.Args(evaluate_checkpoint=path, eval_episodes=1, fast_render=True))
+    assert set(evaluation) == {"rl_return", "elite_return"} and all(np.isfinite(list(evaluation.values())))
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    events = EventAccumulator(os.path.dirname(path))
+    events.Reload()
+    bias = [e.step for e in events.Scalars("q/bias")]
+    assert bias and all(step >= 1600 for step in bias) and "q/normalized_bias" in events.Tags()["scalars"]
     videos = list((tmp_path / "videos").glob("*/eval-episode-*.mp4"))
     assert len(videos) == 2 and all(v.stat().st_size > 1000 for v in videos)  # the RL actor's and the elite's
 
