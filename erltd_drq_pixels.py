@@ -512,9 +512,10 @@ class FrameStackReplayBuffer:
         # a live transition's frames are never overwritten: one frame per transition, one more per episode start,
         # and for each of the `writers` envs that add side by side a partial stack, an episode start and a margin
         self.frame_capacity = capacity + capacity // max(episode_frames, 1) + writers * (2 * frame_stack + 2)
-        self.frames = torch.zeros(self.frame_capacity, *frame_shape, dtype=torch.uint8)
-        self.obs_frames = torch.zeros(capacity, frame_stack, dtype=torch.long)
-        self.next_obs_frames = torch.zeros(capacity, frame_stack, dtype=torch.long)
+        # on the learner's device (2 GB at 100k transitions fits a GPU): a sampled batch never crosses the bus
+        self.frames = torch.zeros(self.frame_capacity, *frame_shape, dtype=torch.uint8, device=device)
+        self.obs_frames = torch.zeros(capacity, frame_stack, dtype=torch.long, device=device)
+        self.next_obs_frames = torch.zeros(capacity, frame_stack, dtype=torch.long, device=device)
         self.actions = torch.zeros(capacity, act_dim, device=device)
         self.rewards = torch.zeros(capacity, device=device)
         self.terminated = torch.zeros(capacity, device=device)  # 1 where a DMC step had discount 0
@@ -530,7 +531,7 @@ class FrameStackReplayBuffer:
 
     def _store_frame(self, frame) -> int:
         index = self.frame_ptr
-        self.frames[index] = torch.as_tensor(frame)
+        self.frames[index] = torch.as_tensor(frame).to(self.device)
         self.frame_ptr = (self.frame_ptr + 1) % self.frame_capacity
         self.frames_filled = min(self.frames_filled + 1, self.frame_capacity)
         return index
@@ -575,12 +576,15 @@ class FrameStackReplayBuffer:
     def stacked(self, frame_indices: torch.Tensor) -> torch.Tensor:
         """uint8 observations [n, stack*channels, h, w] from frame indices [n, stack]."""
         frames = self.frames[frame_indices.reshape(-1)]
-        return frames.view(len(frame_indices), -1, *frames.shape[2:]).to(self.device, non_blocking=True)
+        return frames.view(len(frame_indices), -1, *frames.shape[2:])
+
+    def sample_obs(self, batch_size: int) -> torch.Tensor:
+        """Observations only (distillation's states): no next observations rebuilt."""
+        return self.stacked(self.obs_frames[torch.randint(0, self.size, (batch_size,), device=self.device)])
 
     def sample(self, batch_size: int):
-        idx = torch.randint(0, self.size, (batch_size,))
+        idx = torch.randint(0, self.size, (batch_size,), device=self.device)
         obs, next_obs = self.stacked(self.obs_frames[idx]), self.stacked(self.next_obs_frames[idx])
-        idx = idx.to(self.device)
         return obs, self.actions[idx], self.rewards[idx], next_obs, self.terminated[idx], idx
 
     def push_sigma(self, idx: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
@@ -856,19 +860,20 @@ def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor:
     with independent noise (authors' code), so a copy of its own teacher still gets a gradient; `noise="shared"`
     uses one z per state for both, which makes the loss zero only when the two policies agree in mean and spread.
     All students are distilled in one batched pass (their weights are disjoint slices, so the summed loss gives
-    each its own gradient). The states are the
-    shared encoder's conv features of replayed observations (no augmentation), so only the heads learn.
+    each its own gradient). The states are the shared encoder's conv features of replayed observations (no
+    augmentation, no next observations), so only the heads learn; every step encodes one batch that all students
+    share, since the conv trunk is most of the cost and does not change here.
     Returns the per-student loss of the first and of the last batch."""
     students_t = torch.as_tensor(students, device=buffer.device)
     elite_mask = torch.as_tensor(teacher_is_elite, device=buffer.device).view(-1, 1, 1)
     n = len(students)
     losses = []
     for step in range(steps + 1):
-        states = encode(buffer.sample(n * batch_size)[0]).view(n, batch_size, -1)
+        states = encode(buffer.sample_obs(batch_size))[None].expand(n, -1, -1)
         teacher_noise = torch.randn(n, batch_size, rl_actor.action_scale.shape[0], device=buffer.device)
         student_noise = teacher_noise if noise == "shared" else torch.randn_like(teacher_noise)
         with torch.no_grad():
-            flat_states, flat_noise = states.view(1, n * batch_size, -1), teacher_noise.view(1, n * batch_size, -1)
+            flat_states, flat_noise = states.reshape(1, n * batch_size, -1), teacher_noise.view(1, n * batch_size, -1)
             rl_actions = rl_actor.sample(flat_states, flat_noise)[0].view_as(teacher_noise)
             elite_actions = population.sample(flat_states, flat_noise, members=[elite])[0].view_as(teacher_noise)
             teacher_actions = torch.where(elite_mask, elite_actions, rl_actions)
@@ -1302,6 +1307,7 @@ def main(args: Args) -> dict:
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.backends.cudnn.deterministic = args.torch_deterministic
+    torch.backends.cudnn.benchmark = not args.torch_deterministic  # the fastest conv kernels, when allowed to vary
     torch.use_deterministic_algorithms(args.torch_deterministic, warn_only=True)
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -231,6 +231,21 @@ def test_drq_initialisation_is_orthogonal_with_zero_biases_and_delta_orthogonal_
     assert torch_init.critic.out.bias.abs().sum() > 0
 
 
+def test_distillation_encodes_one_batch_per_step_for_all_students_and_no_next_observations():
+    buffer = pixels.FrameStackReplayBuffer(50, (3, 16, 16), 1, 1, 15, torch.device("cpu"), 100)
+    frames = np.random.default_rng(0).integers(0, 256, (40, 3, 16, 16), dtype=np.uint8)
+    buffer.add(frames, frames, np.zeros((40, 1)), np.zeros(40), np.zeros(40), [True] * 40, list(range(40)))
+    encoded, stacked = [], buffer.stacked
+    buffer.stacked = lambda indices: stacked(indices) if not encoded.append(len(indices)) else None
+    population = pixels.Actor(5, 8, 1, 16, [-1.0], [1.0], feature_dim=4)
+    rl_actor = pixels.Actor(1, 8, 1, 16, [-1.0], [1.0], feature_dim=4)
+    encode = lambda obs: obs.float().flatten(1)[:, :8] / 255
+    first, last = pixels.distill(population, [1, 2, 3, 4], np.zeros(4, dtype=bool), 0, rl_actor, buffer,
+                                 pixels.PerMemberAdam(population.parameters(), 1e-3), 3, 16, encode)
+    assert encoded == [16] * 4  # steps + 1 batches of 16 observations, shared by the 4 students
+    assert first.shape == (4,) and (population.fc1.weight.grad[1:].abs().sum((1, 2)) > 0).all()
+
+
 def tiny_args(**overrides):
     base = dict(env_id="cartpole-swingup", total_timesteps=2400, learning_starts=800, image_size=48, batch_size=8,
                 buffer_size=1000, actor_hidden=16, critic_hidden=16, feature_dim=8, num_q=3, pop_size=2,
