@@ -3,11 +3,13 @@
 # networks, replay buffer, truncated-variance backup, SAC learner, population and distillation mutation, main loop.
 # "Alg. 1 l.N" points at the paper's Algorithm 1, "eq. (N)" at its equations; README.md lists where we deviate.
 import ctypes
+import glob
 import json
 import math
 import os
 import pickle
 import random
+import re
 import signal
 import sys
 import threading
@@ -36,8 +38,15 @@ class Args:
     """if toggled, torch uses deterministic algorithms (same seed, same machine: same learning curve)"""
     cuda: bool = True
     """if toggled, cuda is used when available"""
-    threads: int = 0
-    """torch CPU threads (0: torch's default)"""
+    threads: int = 1
+    """torch CPU threads (0: torch's default, one per core). One by default: these networks are small, and beside
+    another job torch's default made runs 13-20x slower (README, Speed); alone, 3x512 critics gain 1.45x from 2"""
+    compile: bool = False
+    """compile the update (torch.compile): the critic step and the actor/temperature step at fixed shapes, batches
+    padded up to a multiple of --compile-bucket and masked; on CUDA captured as CUDA graphs (mode reduce-overhead).
+    Off by default: on this project's CPU it costs minutes of compilation for a small gain (README, Speed)"""
+    compile_bucket: int = 32
+    """with --compile, batches are padded up to a multiple of this many rows (one compiled shape per multiple)"""
     capture_video: bool = False
     """record videos of the evaluation episodes of the first evaluation env (under `videos/`)"""
     save_model: bool = False
@@ -46,6 +55,12 @@ class Args:
     """path of a `--save-model` checkpoint: evaluate its RL actor and elite for `--eval-episodes` episodes and exit"""
     log_dir: str = "runs"
     """folder of the TensorBoard runs"""
+    track: bool = False
+    """if toggled, track the run with Weights and Biases (its TensorBoard scalars synced, videos uploaded)"""
+    wandb_project_name: str = "erltd"
+    """the wandb project of --track"""
+    wandb_entity: Optional[str] = None
+    """the wandb entity (team) of --track"""
     print_freq: int = 5000
     """print a progress line every this many frames"""
     checkpoint_freq: int = 50_000
@@ -163,6 +178,11 @@ class Args:
 
 def validate_args(args: Args) -> None:
     """Impossible settings end the run with one line that says what to do."""
+    if args.track:
+        try:
+            import wandb  # noqa: F401
+        except ImportError:
+            fail("--track needs wandb: pip install wandb (or drop --track)")
     sizes = dict(total_timesteps=1, buffer_size=1, batch_size=1, num_q=1, critic_hidden=1, critic_layers=1,
                  actor_hidden=1, var_history=2, episodes_per_member=1, distill_batch_size=1, eval_episodes=1,
                  policy_frequency=1, target_frequency=0, tournament_size=1, redq_subset=1, num_elites=1, learning_starts=0, pop_size=0,
@@ -333,13 +353,15 @@ class ReplayBuffer:
 
     def __init__(self, capacity: int, obs_dim: int, act_dim: int, history_len: int, device):
         self.capacity, self.history_len, self.device = capacity, history_len, device
-        self.obs = torch.zeros(capacity, obs_dim, device=device)
-        self.next_obs = torch.zeros(capacity, obs_dim, device=device)
-        self.actions = torch.zeros(capacity, act_dim, device=device)
-        self.rewards = torch.zeros(capacity, device=device)
-        self.terminated = torch.zeros(capacity, device=device)
-        self.sigma_history = torch.zeros(capacity, history_len, device=device)
-        self.sigma_count = torch.zeros(capacity, dtype=torch.long, device=device)
+        # one scratch row more, at index `capacity`: never stored or drawn; padded rows of a batch point at it
+        rows = capacity + 1
+        self.obs = torch.zeros(rows, obs_dim, device=device)
+        self.next_obs = torch.zeros(rows, obs_dim, device=device)
+        self.actions = torch.zeros(rows, act_dim, device=device)
+        self.rewards = torch.zeros(rows, device=device)
+        self.terminated = torch.zeros(rows, device=device)
+        self.sigma_history = torch.zeros(rows, history_len, device=device)
+        self.sigma_count = torch.zeros(rows, dtype=torch.long, device=device)
         self.ptr, self.size = 0, 0
 
     def add(self, obs, next_obs, actions, rewards, terminated) -> torch.Tensor:
@@ -365,8 +387,12 @@ class ReplayBuffer:
             getattr(self, k)[: state["size"]] = state[k].to(self.device)
         self.ptr, self.size = state["ptr"], state["size"]
 
-    def sample(self, batch_size: int):
+    def sample(self, batch_size: int, rows: int = 0):
+        """`batch_size` transitions drawn uniformly, padded up to `rows` with the scratch row (index `capacity`):
+        the update masks those rows out of every mean, and their sigma writes land in the scratch row."""
         idx = torch.randint(0, self.size, (batch_size,), device=self.device)
+        if rows > batch_size:
+            idx = torch.cat([idx, idx.new_full((rows - batch_size,), self.capacity)])
         return self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx], self.terminated[idx], idx
 
     def push_sigma(self, idx: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
@@ -417,6 +443,13 @@ def next_state_value(q_next, sigma, history_std, backup="tv", var_threshold=0.28
     return q_next.mean(0) - penalty, penalty
 
 
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean over the real rows of the last axis (all of x's other axes too): padded rows count for nothing."""
+    if mask is None:
+        return x.mean()
+    return (x * mask).sum() / (mask.sum() * (x.numel() // x.shape[-1]))
+
+
 def bellman_target(reward, terminated, gamma, value_next, next_log_prob, alpha):
     """Eq. (2): y = r + gamma (1 - terminated) (V(s') - alpha log pi(a'|s')); time-limit truncation bootstraps."""
     return reward + gamma * (1.0 - terminated) * (value_next - alpha * next_log_prob)
@@ -437,61 +470,61 @@ class EnsembleSAC:
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.log_alpha = torch.tensor(math.log(args.alpha_init), device=device, requires_grad=True)
         self.target_entropy = -float(act_dim)
-        fused = dict(fused=True) if device.type in ("cpu", "cuda") else {}
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.policy_lr, **fused)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.q_lr, **fused)
-        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=args.alpha_lr, **fused)
+        if args.compile:  # the compiled step traces foreach Adam; CUDA graphs need it capturable
+            kind = dict(foreach=True, capturable=device.type == "cuda")
+        else:
+            kind = dict(fused=True) if device.type in ("cpu", "cuda") else {}
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.policy_lr, **kind)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.q_lr, **kind)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=args.alpha_lr, **kind)
         self.online = list(self.actor.parameters()) + list(self.critic.parameters())
         self.targets = list(self.actor_target.parameters()) + list(self.critic_target.parameters())
         self.num_updates = 0
         self.stat_sums: dict = {}
+        self.act_dim, self.bucket = act_dim, args.compile_bucket if args.compile else 1
+        self.critic_step, self.actor_and_alpha_step = self.eager_critic_step, self.eager_actor_and_alpha_step
+        if args.compile:  # fixed shapes: one graph per bucket; on CUDA each is replayed as a CUDA graph
+            mode = "reduce-overhead" if device.type == "cuda" else None
+            self.critic_step = torch.compile(self.eager_critic_step, mode=mode, dynamic=False)
+            self.actor_and_alpha_step = torch.compile(self.eager_actor_and_alpha_step, mode=mode, dynamic=False)
 
-    def target_values(self, next_obs):
+    def target_values(self, next_obs, noise=None):
         """Q_k(s', a') of the target critics [K, batch] for a' ~ pi_target(s'), and log pi_target(a'|s') (or a' from
         the online actor with --next-action-actor online, as CleanRL)."""
         actor = self.actor_target if self.args.next_action_actor == "target" else self.actor
-        next_actions, next_log_prob, _ = actor.sample(next_obs[None])
+        next_actions, next_log_prob, _ = actor.sample(next_obs[None], noise)
         return self.critic_target(next_obs, next_actions[0]), next_log_prob[0]
 
-    def critic_loss(self, obs, actions, target):
-        """Alg. 1 l.17-19: every head regresses on the same target."""
+    def critic_loss(self, obs, actions, target, mask=None):
+        """Alg. 1 l.17-19: every head regresses on the same target (mean squared error over the real rows)."""
         q = self.critic(obs, actions)
-        return F.mse_loss(q, target.expand_as(q)), q.detach().mean()
+        return masked_mean((q - target).pow(2), mask), masked_mean(q.detach(), mask)
 
-    def actor_loss(self, obs, alpha):
+    def actor_loss(self, obs, alpha, mask=None, noise=None):
         """Alg. 1 l.21: alpha log pi(a|s) - mean_k Q_k(s, a), a ~ pi(s) reparameterised; critic weights detached.
         --actor-q min uses min_k Q_k instead (CleanRL's SAC)."""
-        new_actions, log_prob, _ = self.actor.sample(obs[None])
+        new_actions, log_prob, _ = self.actor.sample(obs[None], noise)
         q_all = self.critic(obs, new_actions[0], detach=True)
         q_pi = q_all.min(0).values if self.args.actor_q == "min" else q_all.mean(0)
-        return (alpha * log_prob[0] - q_pi).mean(), log_prob.detach()
+        return masked_mean(alpha * log_prob[0] - q_pi, mask), log_prob[0].detach()
 
     def update(self, batch_size: int) -> None:
+        """One critic update on `batch_size` transitions (Alg. 1 l.13-19), then the delayed actor, temperature and
+        target steps (l.20-22). The noise is drawn here, outside the (compilable) steps, in the eager order."""
         args = self.args
-        obs, actions, rewards, next_obs, terminated, idx = self.buffer.sample(batch_size)  # Alg. 1 l.13
-        alpha = self.log_alpha.detach().exp()
-        with torch.no_grad():  # Alg. 1 l.14-16
-            q_next, next_log_prob = self.target_values(next_obs)
-            sigma = ensemble_spread(q_next, args.spread)
-            history_std = self.buffer.push_sigma(idx, sigma)
-            redq = torch.randperm(args.num_q, device=q_next.device)[: args.redq_subset] if args.backup == "redq" else None
-            value_next, penalty = next_state_value(q_next, sigma, history_std, args.backup, args.var_threshold,
-                                                   args.alpha_hi, args.alpha_lo, redq)
-            target = bellman_target(rewards, terminated, args.gamma, value_next, next_log_prob, alpha)
-        critic_loss, q_mean = self.critic_loss(obs, actions, target)
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        if args.max_grad_norm:
-            nn.utils.clip_grad_norm_(self.critic.parameters(), args.max_grad_norm, foreach=True)
-        self.critic_optimizer.step()
-        stats = {"losses/qf_loss": critic_loss.detach(), "losses/qf_values": q_mean,
-                 "q/sigma_mean": sigma.mean(), "q/penalty_mean": penalty.mean(),
-                 "q/truncation_fraction": (history_std > args.var_threshold).float().mean(),
-                 "q/sigma_history_std": history_std.mean()}
-
+        rows = -(-batch_size // self.bucket) * self.bucket  # --compile: padded up to the bucket
+        obs, actions, rewards, next_obs, terminated, idx = self.buffer.sample(batch_size, rows)  # Alg. 1 l.13
+        next_noise = torch.randn(1, rows, self.act_dim, device=obs.device)
+        redq = torch.randperm(args.num_q, device=obs.device)[: args.redq_subset] if args.backup == "redq" else None
+        if self.args.compile:  # a new step of the CUDA graphs; their outputs are copied before the next graph runs
+            torch.compiler.cudagraph_mark_step_begin()
+        stats = self.critic_step(obs, actions, rewards, next_obs, terminated, idx, next_noise, redq)
+        if self.args.compile:
+            stats = {key: value.clone() for key, value in stats.items()}
         if self.num_updates % args.policy_frequency == 0:  # Alg. 1 l.20-21, delayed as in the authors' code
             for _ in range(args.policy_frequency if args.policy_delay_compensation else 1):
-                self.actor_and_alpha_step(obs, stats)
+                noise = torch.randn(1, rows, self.act_dim, device=obs.device)
+                stats.update(self.actor_and_alpha_step(obs, idx < self.buffer.capacity, noise))
         target_frequency = args.target_frequency or args.policy_frequency
         if self.num_updates % target_frequency == 0:  # Alg. 1 l.22
             with torch.no_grad():
@@ -517,22 +550,46 @@ class EnsembleSAC:
             else:
                 getattr(self, name).load_state_dict(value)
 
-    def actor_and_alpha_step(self, obs, stats: dict) -> None:
+    def eager_critic_step(self, obs, actions, rewards, next_obs, terminated, idx, next_noise, redq) -> dict:
+        """Alg. 1 l.14-19 on a batch whose rows at the scratch index are padding (masked out of every mean)."""
+        args = self.args
+        mask = idx < self.buffer.capacity
+        alpha = self.log_alpha.detach().exp()
+        with torch.no_grad():  # Alg. 1 l.14-16
+            q_next, next_log_prob = self.target_values(next_obs, next_noise)
+            sigma = ensemble_spread(q_next, args.spread)
+            history_std = self.buffer.push_sigma(idx, sigma)
+            value_next, penalty = next_state_value(q_next, sigma, history_std, args.backup, args.var_threshold,
+                                                   args.alpha_hi, args.alpha_lo, redq)
+            target = bellman_target(rewards, terminated, args.gamma, value_next, next_log_prob, alpha)
+        critic_loss, q_mean = self.critic_loss(obs, actions, target, mask)
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        if args.max_grad_norm:
+            nn.utils.clip_grad_norm_(self.critic.parameters(), args.max_grad_norm, foreach=True)
+        self.critic_optimizer.step()
+        return {"losses/qf_loss": critic_loss.detach(), "losses/qf_values": q_mean,
+                "q/sigma_mean": masked_mean(sigma, mask), "q/penalty_mean": masked_mean(penalty, mask),
+                "q/truncation_fraction": masked_mean((history_std > args.var_threshold).float(), mask),
+                "q/sigma_history_std": masked_mean(history_std, mask)}
+
+    def eager_actor_and_alpha_step(self, obs, mask, noise) -> dict:
         """Alg. 1 l.21: one actor step, then one temperature step towards the target entropy -|A|."""
         args = self.args
-        actor_loss, log_prob = self.actor_loss(obs, self.log_alpha.detach().exp())
+        actor_loss, log_prob = self.actor_loss(obs, self.log_alpha.detach().exp(), mask, noise)
         self.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         if args.max_grad_norm:
             nn.utils.clip_grad_norm_(self.actor.parameters(), args.max_grad_norm, foreach=True)
         self.actor_optimizer.step()
-        stats["losses/actor_loss"] = actor_loss.detach()
+        stats = {"losses/actor_loss": actor_loss.detach()}
         if args.autotune:
-            alpha_loss = (self.log_alpha.exp() * (-log_prob - self.target_entropy)).mean()
+            alpha_loss = masked_mean(self.log_alpha.exp() * (-log_prob - self.target_entropy), mask)
             self.alpha_optimizer.zero_grad(set_to_none=True)
             alpha_loss.backward()
             self.alpha_optimizer.step()
             stats["losses/alpha_loss"] = alpha_loss.detach()
+        return stats
 
     def pop_stats(self) -> dict:
         """Means of the update statistics since the last call (the one host sync of logging)."""
@@ -769,7 +826,8 @@ def q_bias(actor: Actor, critic: EnsembleCritic, env, gamma: float, device, gene
 
 # ---------------------------------------------------------------- checkpoints: models, training state, resume
 SCRIPT = "erltd_continuous.py"
-RESUME_SAFE_FLAGS = ("total_timesteps", "threads", "print_freq", "checkpoint_freq", "save_model")
+RESUME_SAFE_FLAGS = ("total_timesteps", "threads", "print_freq", "checkpoint_freq", "save_model", "track",
+                     "wandb_project_name", "wandb_entity")
 
 
 def read_checkpoint(path: str, flag: str) -> dict:
@@ -1005,6 +1063,29 @@ def stop_if_not_finite(scalars: dict, frame: int, checkpoint_path: str, checkpoi
                  f"or check the environment's rewards")
 
 
+def start_tracking(args: Args, run_name: str, run_dir: str):
+    """--track, CleanRL's convention: a wandb run (resumed with the training run) that syncs the TensorBoard scalars;
+    WANDB_MODE=offline keeps it on disk. Must start before the SummaryWriter. Returns the wandb run or None."""
+    if not args.track:
+        return None
+    import wandb  # present: validate_args checked
+
+    return wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                      config=asdict(args), name=run_name, id=re.sub(r"[^A-Za-z0-9_-]", "-", run_name)[-128:],
+                      resume="allow", dir=run_dir, save_code=True)
+
+
+def finish_tracking(tracking, video_dir: Optional[str]) -> None:
+    """Upload the evaluation videos (--capture-video) and close the wandb run."""
+    if tracking is None:
+        return
+    import wandb
+
+    for path in sorted(glob.glob(os.path.join(video_dir or "", "*.mp4"))) if video_dir else []:
+        tracking.log({f"videos/{os.path.basename(path)[:-4]}": wandb.Video(path, format="mp4")})
+    tracking.finish()
+
+
 def unique_run_name(log_dir: str, base: str) -> str:
     """`base`, or `base-1`, `base-2`, ... : the first that no other run (of this or another process) has taken."""
     for k in range(10_000):
@@ -1082,6 +1163,8 @@ def main(args: Args) -> dict:
         (global_step, rl_frames, pop_frames_total, generation, elite, owed_updates, owed_batch, next_eval, next_bias,
          next_print, next_checkpoint, checkpoint_step, eval_history, last_eval) = (ckpt["counters"][k] for k in COUNTERS)
         print(f"resumed {run_name} at frame {global_step}", flush=True)
+    os.makedirs(run_dir, exist_ok=True)
+    tracking = start_tracking(args, run_name, run_dir)
     writer = SummaryWriter(run_dir, purge_step=global_step if ckpt is not None else None)  # no duplicate steps
     if ckpt is None:
         writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
@@ -1162,6 +1245,7 @@ def main(args: Args) -> dict:
             print(f"interrupted at frame {global_step}; resume with: python {SCRIPT} --resume {run_dir}",
                   file=sys.stderr, flush=True)
             writer.close()
+            finish_tracking(tracking, None)
             stop.restore()
             sys.exit(128 + stop.signum)
         if global_step >= args.total_timesteps:
@@ -1221,6 +1305,7 @@ def main(args: Args) -> dict:
     for e in all_envs:
         e.close()
     writer.close()
+    finish_tracking(tracking, video_dir)
     return summary
 
 

@@ -152,7 +152,7 @@ def test_a_new_transition_overwriting_an_old_one_starts_with_an_empty_history(sc
     buffer.push_sigma(torch.tensor([0, 1]), torch.tensor([5.0, 5.0]))
     add_rows(script, buffer, np.ones((1, 1)), np.ones((1, 1)), np.ones((1, 1)), np.ones(1), np.zeros(1))  # row 0
     assert buffer.size == 2 and buffer.rewards[0].item() == 1.0
-    assert buffer.sigma_count.tolist() == [0, 1] and buffer.sigma_history[0].abs().sum().item() == 0.0
+    assert buffer.sigma_count[:2].tolist() == [0, 1] and buffer.sigma_history[0].abs().sum().item() == 0.0
 
 
 @BOTH
@@ -647,6 +647,71 @@ def test_the_actor_maximises_the_mean_of_the_critics_or_their_min():
     assert losses["mean"] == pytest.approx(-3.0, abs=1e-5) and losses["min"] == pytest.approx(-1.0, abs=1e-5)
 
 
+# ---------------------------------------------------------------- --compile: fixed shapes, padded and masked
+def padded_batch(sac, real, rows, seed=5):
+    """The transitions `real` of sac's buffer padded with the scratch row up to `rows`, with noise for every row:
+    the same for the real rows whatever `rows` is, and random (not zero) for the padding."""
+    gen = torch.Generator().manual_seed(seed)
+    buffer, act_dim = sac.buffer, sac.act_dim
+    noise_real = torch.randn(2, 1, len(real), act_dim, generator=gen)
+    noise_pad = torch.randn(2, 1, rows - len(real), act_dim, generator=gen)
+    idx = torch.cat([real, torch.full((rows - len(real),), buffer.capacity)])
+    batch = (buffer.obs[idx], buffer.actions[idx], buffer.rewards[idx], buffer.next_obs[idx], buffer.terminated[idx],
+             idx)
+    noise = torch.cat([noise_real, noise_pad], 2)
+    return batch, noise[0], noise[1]
+
+
+def one_update(sac, batch, next_noise, actor_noise, compiled=False):
+    critic_step = sac.critic_step if compiled else sac.eager_critic_step
+    actor_step = sac.actor_and_alpha_step if compiled else sac.eager_actor_and_alpha_step
+    stats = dict(critic_step(*batch, next_noise, None))
+    stats.update(actor_step(batch[0], batch[-1] < sac.buffer.capacity, actor_noise))
+    return {k: v.item() for k, v in stats.items()}
+
+
+def twin_learners(**overrides):
+    np.random.seed(0)
+    return sac_setup(**overrides), (np.random.seed(0), sac_setup(**overrides))[1]
+
+
+def test_padded_rows_change_nothing_and_their_sigma_writes_land_in_the_scratch_row():
+    unpadded, padded = twin_learners()
+    real = torch.tensor([3, 7, 7, 20, 41])  # 7 twice: its history advances once
+    stats_a = one_update(unpadded, *padded_batch(unpadded, real, 5))
+    stats_b = one_update(padded, *padded_batch(padded, real, 32))
+    assert stats_a == pytest.approx(stats_b, rel=1e-5)
+    for a, b in zip(unpadded.online + [unpadded.log_alpha], padded.online + [padded.log_alpha]):
+        assert torch.allclose(a, b, atol=1e-6)
+    capacity = padded.buffer.capacity
+    assert torch.allclose(unpadded.buffer.sigma_history[:capacity], padded.buffer.sigma_history[:capacity], atol=1e-6)
+    assert torch.equal(unpadded.buffer.sigma_count[:capacity], padded.buffer.sigma_count[:capacity])
+    assert padded.buffer.sigma_count[:capacity].sum() == 4  # the 4 distinct real rows, nothing else
+    assert padded.buffer.sigma_count[capacity] == 1 and padded.buffer.sigma_history[capacity].abs().sum() > 0
+    assert padded.buffer.size == 50 and padded.buffer.state_dict()["sigma_count"].shape[0] == 50  # never stored
+    obs, *_, idx = padded.buffer.sample(5, rows=32)  # what update() draws under --compile
+    assert (idx[:5] < capacity).all() and (idx[5:] == capacity).all() and obs[5:].abs().sum() == 0
+
+
+def test_a_compiled_padded_update_equals_an_eager_update_on_the_same_batch():
+    eager, compiled = twin_learners(compile=True)
+    real = torch.tensor([1, 2, 3, 5, 8, 13, 21, 34, 40])
+    stats_eager = one_update(eager, *padded_batch(eager, real, 9))
+    stats_compiled = one_update(compiled, *padded_batch(compiled, real, 32), compiled=True)
+    assert stats_eager == pytest.approx(stats_compiled, rel=1e-4, abs=1e-6)
+    for a, b in zip(eager.online + [eager.log_alpha], compiled.online + [compiled.log_alpha]):
+        assert torch.allclose(a, b, atol=1e-5)
+    capacity = eager.buffer.capacity
+    assert torch.allclose(eager.buffer.sigma_history[:capacity], compiled.buffer.sigma_history[:capacity], atol=1e-5)
+    assert torch.equal(eager.buffer.sigma_count[:capacity], compiled.buffer.sigma_count[:capacity])
+
+
+def test_a_compiled_run_learns_through_main_with_fixed_shapes():
+    s = erl.main(tiny_args(compile=True, dynamic_batch=False, batch_size=16, total_timesteps=700,
+                           learning_starts=500, eval_freq=0, seed=4))
+    assert s["frames"] == 700 and s["updates"] > 100 and np.isfinite(s["final_return"])
+
+
 # ---------------------------------------------------------------- the script end to end (tiny budgets)
 def tiny_args(**overrides):
     base = dict(total_timesteps=1200, learning_starts=400, buffer_size=5000, batch_size=32, num_q=3,
@@ -733,6 +798,23 @@ def test_a_time_limit_end_is_stored_as_not_terminal_for_the_rl_actor_and_the_mem
     buffer, s = buffer_of_a_run(monkeypatch, pop_size=0, num_q=2, backup="min", total_timesteps=200,
                                 learning_starts=200)
     assert buffer.terminated[:buffer.size].sum().item() >= 1.0
+
+
+def test_track_keeps_the_scalars_in_an_offline_wandb_run(tmp_path, monkeypatch):
+    pytest.importorskip("wandb")
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    s = erl.main(tiny_args(track=True, log_dir=str(tmp_path), total_timesteps=800, eval_freq=400))
+    records = glob.glob(str(tmp_path / s["run_name"] / "wandb" / "offline-run-*" / "run-*.wandb"))
+    assert len(records) == 1
+    data = open(records[0], "rb").read()
+    for tag in (b"eval/return", b"losses/qf_loss", b"charts/episodic_return"):  # synced from TensorBoard
+        assert tag in data, tag
+
+
+def test_track_without_wandb_is_one_line_and_nothing_else_needs_it(monkeypatch):
+    assert_one_line_error("erltd_continuous.py", ["--track", "--total-timesteps", "10"], "--track needs wandb",
+                          PYTHONPATH=os.path.join(ROOT, "tests", "no_wandb"))
 
 
 def test_a_note_says_when_the_run_never_leaves_the_random_phase(capsys):
