@@ -6,11 +6,13 @@
 # Algorithm 1, "eq. (N)" at its equations; README.md lists where we deviate.
 import collections
 import ctypes
+import glob
 import json
 import math
 import os
 import pickle
 import random
+import re
 import signal
 import sys
 import threading
@@ -42,8 +44,9 @@ class Args:
     """if toggled, torch uses deterministic algorithms (same seed, same machine: same learning curve)"""
     cuda: bool = True
     """if toggled, cuda is used when available"""
-    threads: int = 0
-    """torch CPU threads (0: torch's default)"""
+    threads: int = 1
+    """torch CPU threads (0: torch's default, one per core). One by default, as the state script: beside another job
+    torch's default made its runs 13-20x slower (README, Speed); alone, a CPU run's conv trunk may gain from more"""
     capture_video: bool = False
     """record videos of the evaluation episodes of the first evaluation env (under `videos/`, 84x84 frames)"""
     save_model: bool = False
@@ -52,6 +55,12 @@ class Args:
     """path of a `--save-model` checkpoint: evaluate its RL actor and elite for `--eval-episodes` episodes and exit"""
     log_dir: str = "runs"
     """folder of the TensorBoard runs"""
+    track: bool = False
+    """if toggled, track the run with Weights and Biases (its TensorBoard scalars synced, videos uploaded)"""
+    wandb_project_name: str = "erltd"
+    """the wandb project of --track"""
+    wandb_entity: Optional[str] = None
+    """the wandb entity (team) of --track"""
     print_freq: int = 10_000
     """print a progress line every this many frames"""
     checkpoint_freq: int = 100_000
@@ -171,6 +180,11 @@ class Args:
 
 def validate_args(args: Args) -> None:
     """Impossible settings end the run with one line that says what to do."""
+    if args.track:
+        try:
+            import wandb  # noqa: F401
+        except ImportError:
+            fail("--track needs wandb: pip install wandb (or drop --track)")
     sizes = dict(total_timesteps=1, buffer_size=1, batch_size=1, num_q=1, critic_hidden=1, critic_layers=1,
                  actor_hidden=1, var_history=2, episodes_per_member=1, distill_batch_size=1, eval_episodes=1,
                  policy_frequency=1, tournament_size=1, redq_subset=1, num_elites=1, learning_starts=-1, pop_size=0,
@@ -1025,7 +1039,8 @@ def q_bias(actor: Actor, critic: EnsembleCritic, encode, env, gamma: float, devi
 
 # ---------------------------------------------------------------- checkpoints: models, training state, resume
 SCRIPT = "erltd_drq_pixels.py"
-RESUME_SAFE_FLAGS = ("total_timesteps", "threads", "print_freq", "checkpoint_freq", "save_model")
+RESUME_SAFE_FLAGS = ("total_timesteps", "threads", "print_freq", "checkpoint_freq", "save_model", "track",
+                     "wandb_project_name", "wandb_entity")
 
 
 def read_checkpoint(path: str, flag: str) -> dict:
@@ -1272,6 +1287,29 @@ def stop_if_not_finite(scalars: dict, frame: int, checkpoint_path: str, checkpoi
                  f"or check the environment's rewards")
 
 
+def start_tracking(args: Args, run_name: str, run_dir: str):
+    """--track, CleanRL's convention: a wandb run (resumed with the training run) that syncs the TensorBoard scalars;
+    WANDB_MODE=offline keeps it on disk. Must start before the SummaryWriter. Returns the wandb run or None."""
+    if not args.track:
+        return None
+    import wandb  # present: validate_args checked
+
+    return wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                      config=asdict(args), name=run_name, id=re.sub(r"[^A-Za-z0-9_-]", "-", run_name)[-128:],
+                      resume="allow", dir=run_dir, save_code=True)
+
+
+def finish_tracking(tracking, video_dir: Optional[str]) -> None:
+    """Upload the evaluation videos (--capture-video) and close the wandb run."""
+    if tracking is None:
+        return
+    import wandb
+
+    for path in sorted(glob.glob(os.path.join(video_dir or "", "*.mp4"))) if video_dir else []:
+        tracking.log({f"videos/{os.path.basename(path)[:-4]}": wandb.Video(path, format="mp4")})
+    tracking.finish()
+
+
 def unique_run_name(log_dir: str, base: str) -> str:
     """`base`, or `base-1`, `base-2`, ... : the first that no other run (of this or another process) has taken."""
     for k in range(10_000):
@@ -1362,6 +1400,8 @@ def main(args: Args) -> dict:
          next_print, next_checkpoint, checkpoint_step, eval_history, last_eval) = (
             {"next_bias": next_bias, **ckpt["counters"]}[k] for k in COUNTERS)
         print(f"resumed {run_name} at frame {global_step}", flush=True)
+    os.makedirs(run_dir, exist_ok=True)
+    tracking = start_tracking(args, run_name, run_dir)
     writer = SummaryWriter(run_dir, purge_step=global_step if ckpt is not None else None)  # no duplicate steps
     if ckpt is None:
         writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
@@ -1445,6 +1485,7 @@ def main(args: Args) -> dict:
             print(f"interrupted at frame {global_step}; resume with: python {SCRIPT} --resume {run_dir}",
                   file=sys.stderr, flush=True)
             writer.close()
+            finish_tracking(tracking, None)
             stop.restore()
             sys.exit(128 + stop.signum)
         if global_step >= args.total_timesteps:
@@ -1504,6 +1545,7 @@ def main(args: Args) -> dict:
     for e in all_envs:
         e.close()
     writer.close()
+    finish_tracking(tracking, video_dir)
     return summary
 
 

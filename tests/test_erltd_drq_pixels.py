@@ -276,6 +276,18 @@ def test_smoke_run_with_population_counts_env_frames(tmp_path, monkeypatch):
     assert len(videos) == 2 and all(v.stat().st_size > 1000 for v in videos)  # the RL actor's and the elite's
 
 
+def test_track_keeps_the_pixel_scalars_in_an_offline_wandb_run(tmp_path, monkeypatch):
+    pytest.importorskip("wandb")
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    s = pixels.main(tiny_args(track=True, log_dir=str(tmp_path), pop_size=0, num_q=2, backup="min",
+                              total_timesteps=1200, eval_freq=1000, bias_eval_freq=0))
+    records = glob.glob(str(tmp_path / s["run_name"] / "wandb" / "offline-run-*" / "run-*.wandb"))
+    assert len(records) == 1 and b"eval/return" in open(records[0], "rb").read()
+    assert_one_line_error("erltd_drq_pixels.py", ["--track", "--total-timesteps", "10"], "--track needs wandb",
+                          PYTHONPATH=os.path.join(ROOT, "tests", "no_wandb"))
+
+
 def test_smoke_run_plain_drq_is_deterministic():
     runs = [pixels.main(tiny_args(pop_size=0, num_q=2, backup="min", total_timesteps=1600, seed=2)) for _ in range(2)]
     assert runs[0]["population_frames"] == 0 and runs[0]["updates"] == (1600 - 800) // 8 + 1
