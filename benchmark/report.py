@@ -9,11 +9,19 @@ Finds every TensorBoard run below the given folders (any depth; a run's name is 
                (paper Fig. 6 style);
   table.md     mean +/- std of `--tag` (eval/return) at the chosen frame counts per env and variant (paper
                Table 1 style), then frames/s per variant (the runs' last `charts/SPS`).
-Runs without events, without the tag, or too short for a frame count are listed as skipped, with the reason.
+  aggregate.md the field's statistics (rliable: Agarwal et al. 2021) at each frame count: per env and variant the
+               interquartile mean (IQM) over seeds with a 95% stratified-bootstrap confidence interval; over envs,
+               the IQM of scores normalised per env by the `--reference` variant's mean there, and the probability
+               that a run of each variant beats a run of the reference (averaged over envs), each with its CI;
+  aggregate.png those aggregate IQMs and CIs per frame count (needs `pip install rliable`; skipped without it).
+Runs without events, without the tag, or too short for a frame count are listed as skipped, with the reason. A job
+folder of benchmark/run.py whose TensorBoard run is missing falls back to the evaluation history of its done.json
+(eval/return, eval/rl_return and eval/elite_return only; no frames/s).
 A seed's value at a frame count is its curve linearly interpolated there (evaluations land on the first frame at or
 past each multiple of --eval-freq, a few frames late when the population steps together).
 """
 import argparse
+import json
 import os
 import sys
 from collections import defaultdict
@@ -21,22 +29,53 @@ from collections import defaultdict
 import numpy as np
 
 
+def parse_run_name(name):
+    """(env, variant, seed) of `<env>__<variant>__<seed>__<time>`, or None."""
+    parts = name.split("__")
+    if len(parts) < 3 or not parts[2].lstrip("-").isdigit():
+        return None
+    return parts[0], parts[1], int(parts[2])
+
+
 def find_runs(folders):
-    """Every folder holding a TensorBoard event file, with (env, variant, seed) parsed from its name."""
+    """Every folder holding a TensorBoard event file, with (env, variant, seed) parsed from its name, and every job
+    folder whose done.json has no event file below it (its evaluation history stands in)."""
     runs, skipped = [], []
     for root in folders:
         for folder, _, names in os.walk(root):
             if not any(n.startswith("events.out.tfevents") for n in names):
                 has_events_below = any(n.startswith("events.out.tfevents") for _, _, ns in os.walk(folder) for n in ns)
+                if not has_events_below and "done.json" in names:
+                    with open(os.path.join(folder, "done.json")) as f:
+                        summary = json.load(f)
+                    parsed = parse_run_name(summary.get("run_name", ""))
+                    if parsed and summary.get("eval_history"):
+                        env, variant, seed = parsed
+                        runs.append({"path": folder, "env": env, "variant": variant, "seed": seed,
+                                     "eval_history": summary["eval_history"]})
+                        continue
                 if not has_events_below and (len(os.path.basename(folder).split("__")) >= 4 or "log.txt" in names):
                     skipped.append((folder, "no event file" + (" (see its log.txt)" if "log.txt" in names else "")))
                 continue
-            parts = os.path.basename(folder).split("__")
-            if len(parts) < 3 or not parts[2].lstrip("-").isdigit():
+            parsed = parse_run_name(os.path.basename(folder))
+            if parsed is None:
                 skipped.append((folder, "name is not <env>__<variant>__<seed>__<time>"))
                 continue
-            runs.append({"path": folder, "env": parts[0], "variant": parts[1], "seed": int(parts[2])})
+            runs.append({"path": folder, "env": parsed[0], "variant": parsed[1], "seed": parsed[2]})
     return runs, skipped
+
+
+HISTORY_KEYS = {"eval/return": "return", "eval/rl_return": "rl_return", "eval/elite_return": "elite_return"}
+
+
+def history_scalars(history, tags):
+    """The scalars of a done.json evaluation history, as load_scalars gives them."""
+    out = {}
+    for tag in tags:
+        points = [(r["frames"], r[HISTORY_KEYS[tag]]) for r in history if HISTORY_KEYS.get(tag, "") in r]
+        if points:
+            out[tag] = (np.array([p[0] for p in points], dtype=float), np.array([p[1] for p in points], dtype=float))
+    return out
 
 
 def load_scalars(path, tags):
@@ -54,7 +93,8 @@ def collect(folders, tag, frames, window=0):
     runs, skipped = find_runs(folders)
     groups = defaultdict(list)
     for run in runs:
-        scalars = load_scalars(run["path"], [tag, "charts/SPS"])
+        scalars = (history_scalars(run["eval_history"], [tag]) if "eval_history" in run
+                   else load_scalars(run["path"], [tag, "charts/SPS"]))
         if tag not in scalars:
             skipped.append((run["path"], f"no {tag} scalars"))
             continue
@@ -110,6 +150,93 @@ def speed_table(groups):
     return lines
 
 
+def score_matrix(groups, env, variant, frame, window=0):
+    """The seeds' values of one env and variant at `frame` (None where a seed is too short)."""
+    return [v for v in (value_at(run, frame, window) for run in groups.get((env, variant), [])) if v is not None]
+
+
+def aggregate_tables(groups, frames, tag, reference, reps=2000, window=0, digits=1, seed=0):
+    """The rliable statistics (module docstring); returns (markdown lines, {frame: {variant: (iqm, low, high)}})."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    np.random.seed(seed)  # rliable's bootstrap draws from numpy's global state
+    envs = sorted({env for env, _ in groups})
+    variants = sorted({variant for _, variant in groups})
+    iqm = lambda scores: np.array([metrics.aggregate_iqm(scores)])
+    lines = [f"Interquartile mean (IQM) of `{tag}` over seeds, [95% stratified-bootstrap CI], {reps} bootstrap "
+             f"samples (rliable)", "", "| env | variant | " + " | ".join(f"{f:,} frames" for f in frames) + " |",
+             "|-|-|" + "-|" * len(frames)]
+    for env in envs:
+        for variant in variants:
+            if (env, variant) not in groups:
+                continue
+            cells = []
+            for f in frames:
+                values = score_matrix(groups, env, variant, f, window)
+                if not values:
+                    cells.append("—")
+                    continue
+                point, ci = rly.get_interval_estimates({"x": np.array(values)[:, None]}, iqm, reps=reps)
+                cells.append(f"{point['x'][0]:.{digits}f} [{ci['x'][0, 0]:.{digits}f}, {ci['x'][1, 0]:.{digits}f}] "
+                             f"(n={len(values)})")
+            lines.append(f"| {env} | {variant} | " + " | ".join(cells) + " |")
+    aggregates = {}
+    if reference not in variants:
+        return lines + ["", f"(no aggregate over envs: the reference variant {reference!r} has no runs)"], aggregates
+    lines += ["", f"Over envs, per variant (only the envs where it and `{reference}` both have runs): IQM of scores "
+              f"divided by `{reference}`'s mean score in each env, and P(a run of the variant beats a run of "
+              f"`{reference}`) averaged over those envs, each [95% stratified-bootstrap CI]", "",
+              "| variant | envs | frames | normalised IQM | P(variant > " + reference + ") |", "|-|-|-|-|-|"]
+    for f in frames:
+        aggregates[f] = {}
+        for variant in variants:
+            shared = [env for env in envs if score_matrix(groups, env, variant, f, window)
+                      and score_matrix(groups, env, reference, f, window)]
+            if not shared:
+                continue
+            mine = [score_matrix(groups, env, variant, f, window) for env in shared]
+            theirs = [score_matrix(groups, env, reference, f, window) for env in shared]
+            n_mine, n_theirs = min(map(len, mine)), min(map(len, theirs))  # runs x envs matrices
+            x = np.array([m[:n_mine] for m in mine]).T
+            y = np.array([t[:n_theirs] for t in theirs]).T
+            scale = np.abs(y.mean(0)) + 1e-8
+            point, ci = rly.get_interval_estimates({variant: x / scale}, iqm, reps=reps)
+            aggregates[f][variant] = (point[variant][0], ci[variant][0, 0], ci[variant][1, 0])
+            cell = f"{point[variant][0]:.3f} [{ci[variant][0, 0]:.3f}, {ci[variant][1, 0]:.3f}]"
+            if variant == reference:
+                improvement = "—"
+            else:
+                p, p_ci = rly.get_interval_estimates({"p": (x, y)}, metrics.probability_of_improvement, reps=reps)
+                low, high = np.ravel(p_ci["p"])[:2]
+                improvement = f"{float(np.ravel(p['p'])[0]):.2f} [{low:.2f}, {high:.2f}]"
+            lines.append(f"| {variant} | {len(shared)} | {f:,} | {cell} | {improvement} |")
+    return lines, aggregates
+
+
+def plot_aggregates(aggregates, path, reference):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(aggregates), figsize=(4 * len(aggregates), 0.5 * len(next(iter(
+        aggregates.values()))) + 1.5), squeeze=False)
+    for ax, (frame, by_variant) in zip(axes[0], aggregates.items()):
+        names = sorted(by_variant)
+        points = np.array([by_variant[n][0] for n in names])
+        errors = np.array([[by_variant[n][0] - by_variant[n][1], by_variant[n][2] - by_variant[n][0]] for n in names])
+        ax.errorbar(points, range(len(names)), xerr=errors.T, fmt="o", capsize=4)
+        ax.set_yticks(range(len(names)), names)
+        ax.axvline(1.0, color="grey", lw=0.8, ls="--")
+        ax.set_title(f"{frame:,} frames")
+        ax.set_xlabel(f"IQM of score / {reference}'s mean")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def plot_curves(groups, path, tag):
     import matplotlib
 
@@ -148,6 +275,8 @@ def main(argv=None):
                         help="average each seed's points over this many frames up to each column (0: interpolate)")
     parser.add_argument("--digits", type=int, default=1, help="decimals in the table (e.g. 3 for losses/alpha)")
     parser.add_argument("--out", help="where curves.png and table.md go (default: the first folder)")
+    parser.add_argument("--reference", default="sac", help="the variant that normalises scores in aggregate.md")
+    parser.add_argument("--reps", type=int, default=2000, help="bootstrap samples of each confidence interval")
     args = parser.parse_args(argv)
     out = args.out or args.folders[0]
     groups, skipped = collect(args.folders, args.tag, args.frames, args.window)
@@ -164,6 +293,19 @@ def main(argv=None):
         f.write(text + "\n")
     print(text)
     print(f"wrote {os.path.join(out, 'curves.png')} and {os.path.join(out, 'table.md')}")
+    try:
+        import rliable  # noqa: F401
+    except ImportError:
+        print("aggregate.md skipped: pip install rliable (benchmark/requirements.txt)")
+        return 0
+    lines, aggregates = aggregate_tables(groups, args.frames, args.tag, args.reference, args.reps, args.window,
+                                         args.digits)
+    with open(os.path.join(out, "aggregate.md"), "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    if aggregates and any(aggregates.values()):
+        plot_aggregates({f: a for f, a in aggregates.items() if a}, os.path.join(out, "aggregate.png"), args.reference)
+    print(f"wrote {os.path.join(out, 'aggregate.md')}" + (" and aggregate.png" if aggregates else ""))
     return 0
 
 

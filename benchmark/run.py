@@ -5,7 +5,8 @@
 
 By default the jobs go to a local pool of `--workers` processes, each job with `--threads` torch threads. With
 `--ray` (a local Ray) or `--ray-address ADDRESS` (a cluster) the same jobs become Ray tasks asking for
-`--threads` CPUs and `--gpus` GPUs each; the repository is shipped to the workers as Ray's working_dir and every
+`--threads` CPUs and `--gpus` GPUs each; the repository's tracked files (`git ls-files`, without the committed
+results) are shipped to the workers as Ray's working_dir, whatever else lies in the checkout, and every
 job's TensorBoard files and log come back to `--out`, so no shared file system is needed.
 
 Every job has its folder `<out>/<env>/<variant>/seed<k>/` with `log.txt`, its TensorBoard run under `runs/` and,
@@ -156,6 +157,31 @@ def run_job_on_ray_worker(cmd, shared_workdir=None):
         shutil.rmtree(workdir, ignore_errors=True)
 
 
+def repository_files(root=ROOT):
+    """What Ray ships to its workers: the repository's tracked files (`git ls-files`), never a virtual environment,
+    run folders or anything else untracked in the checkout, and not the committed results; outside a git checkout,
+    the two scripts, the requirements and benchmark/*.py."""
+    try:
+        listed = subprocess.run(["git", "-C", root, "ls-files", "-z"], capture_output=True, check=True).stdout
+        files = [name for name in listed.decode().split("\0") if name]
+    except (OSError, subprocess.CalledProcessError):
+        files = [STATE_SCRIPT, PIXEL_SCRIPT, "requirements.txt", "benchmark/requirements.txt"]
+        files += [os.path.join("benchmark", n) for n in os.listdir(os.path.join(root, "benchmark")) if n.endswith(".py")]
+    return sorted(f for f in files if not f.startswith("benchmark/results/") and os.path.isfile(os.path.join(root, f)))
+
+
+def shipped_tree(root=ROOT) -> str:
+    """A temporary folder holding a copy of repository_files(root): Ray's working_dir."""
+    import shutil
+    import tempfile
+
+    tree = tempfile.mkdtemp(prefix="erltd-ray-")
+    for name in repository_files(root):
+        os.makedirs(os.path.dirname(os.path.join(tree, name)), exist_ok=True)
+        shutil.copy2(os.path.join(root, name), os.path.join(tree, name))
+    return tree
+
+
 def finish(workdir, rc, summary):
     if rc == 0 and summary is not None:
         with open(os.path.join(workdir, "done.json"), "w") as f:
@@ -237,14 +263,15 @@ def main(argv=None):
             failed.append(workdir)
             print(f"FAILED (exit {rc}): {os.path.join(workdir, 'log.txt')}", flush=True)
 
-    if args.ray or args.ray_address:
+    if jobs and (args.ray or args.ray_address):  # a grid whose jobs are all done starts no Ray
+        import shutil
+
         import ray
         from ray import cloudpickle
 
         cloudpickle.register_pickle_by_value(sys.modules[run_job.__module__])  # workers need not import this file
-        ray.init(address=args.ray_address, runtime_env={
-            "working_dir": ROOT, "excludes": ["runs/", "videos/", "benchmark/out/", "benchmark/results/", ".venv/",
-                                              ".git/", "*.pt"]}, log_to_driver=False)
+        tree = shipped_tree()  # the tracked files only: whatever else lies in the checkout stays here
+        ray.init(address=args.ray_address, runtime_env={"working_dir": tree}, log_to_driver=False)
         remote = ray.remote(num_cpus=args.threads, num_gpus=args.gpus)(run_job_on_ray_worker)
         pending = {remote.remote(cmd, os.path.abspath(workdir) if args.ray_shared_out else None): workdir
                    for workdir, cmd in jobs}
@@ -263,7 +290,8 @@ def main(argv=None):
                 record(workdir, rc, summary)
             progress(len(pending))
         ray.shutdown()
-    else:
+        shutil.rmtree(tree, ignore_errors=True)
+    elif jobs:
         with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
             pending = {pool.submit(run_job, cmd, workdir, args.threads): workdir for workdir, cmd in jobs}
             while pending:

@@ -37,15 +37,55 @@ CONFIGS = {
 }
 
 
-def run_ours(flags, env_id, learning_starts, window, seed):
+def run_ours(flags, env_id, learning_starts, window, seed, copies=1, cuda=False):
+    """Learning-phase frames/s of erltd_continuous.py; with `copies` > 1, that many identical runs side by side
+    (a loaded machine, as a grid of two jobs), and their mean."""
     cmd = [sys.executable, "-W", "ignore", os.path.join(ROOT, "erltd_continuous.py"), "--env-id", env_id,
            "--seed", str(seed), "--learning-starts", str(learning_starts),
            "--total-timesteps", str(learning_starts + window), "--eval-freq", "0", "--eval-episodes", "1",
-           "--bias-eval-freq", "0", "--print-freq", "0", "--log-dir", os.path.join(ROOT, "benchmark", "out", "runs"),
-           *flags]
-    out = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT).stdout
-    summary = json.loads(next(line for line in out.splitlines() if line.startswith("summary "))[len("summary "):])
-    return summary["learning_sps"]
+           "--bias-eval-freq", "0", "--print-freq", "0", "--checkpoint-freq", "0",
+           "--log-dir", os.path.join(ROOT, "benchmark", "out", "runs"), "--cuda" if cuda else "--no-cuda", *flags]
+    runs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+            for _ in range(copies)]
+    sps = []
+    for run in runs:
+        out, err = run.communicate()
+        if run.returncode:
+            raise RuntimeError(f"{' '.join(cmd)} failed: {err.strip()[-500:]}")
+        summary = json.loads(next(line for line in out.splitlines() if line.startswith("summary "))[len("summary "):])
+        sps.append(summary["learning_sps"])
+    return statistics.mean(sps)
+
+
+THREAD_SIZES = {"256x2": SIZE, "3x512": []}  # critics: the CPU choice and the script's default
+
+
+def threads_main(args):
+    """--threads 0 (torch's default), 1 and 2, at two critic sizes, alone and as two jobs side by side."""
+    results = {}
+    for round_ in range(args.rounds):
+        for size in args.thread_sizes:
+            flags = THREAD_SIZES[size]
+            for copies in args.thread_jobs:
+                for threads in (0, 1, 2):
+                    sps = run_ours(flags + ["--threads", str(threads)], args.env_id, args.learning_starts,
+                                   args.window, args.seed, copies)
+                    results.setdefault((size, copies, threads), []).append(sps)
+                    print(f"round {round_ + 1}: {size}, {copies} job(s), --threads {threads}: {sps:.1f} frames/s",
+                          flush=True)
+    lines = [f"{args.env_id} ERL-TD, {args.window} learning frames after {args.learning_starts} random ones, "
+             f"{args.rounds} round(s), median learning frames/s per job; {datetime.date.today()}, "
+             f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores", "",
+             "| critics | jobs at once | --threads 0 (torch default) | --threads 1 | --threads 2 |", "|-|-|-|-|-|"]
+    for size in args.thread_sizes:
+        for copies in args.thread_jobs:
+            cells = [f"{statistics.median(results[(size, copies, t)]):.1f}" for t in (0, 1, 2)]
+            lines.append(f"| {size} | {copies} | " + " | ".join(cells) + " |")
+    text = "\n".join(lines)
+    print(text)
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    with open(args.out, "w") as f:
+        f.write(text + "\n")
 
 
 PIXEL_CONFIGS = {
@@ -54,12 +94,12 @@ PIXEL_CONFIGS = {
 }
 
 
-def run_pixels(flags, env_id, batch_size, window, seed):
+def run_pixels(flags, env_id, batch_size, window, seed, threads=1):
     """Learning-phase frames/s of erltd_drq_pixels.py (--fast-render) after DrQ's 1000 random agent steps."""
     cmd = [sys.executable, "-W", "ignore", os.path.join(ROOT, "erltd_drq_pixels.py"), "--env-id", env_id,
            "--seed", str(seed), "--batch-size", str(batch_size), "--fast-render", "--eval-freq", "0",
-           "--eval-episodes", "1", "--print-freq", "0", "--log-dir", os.path.join(ROOT, "benchmark", "out", "runs"),
-           *flags]
+           "--eval-episodes", "1", "--print-freq", "0", "--bias-eval-freq", "0", "--checkpoint-freq", "0",
+           "--threads", str(threads), "--log-dir", os.path.join(ROOT, "benchmark", "out", "runs"), *flags]
     probe = subprocess.run(cmd + ["--total-timesteps", "1"], capture_output=True, text=True, check=True, cwd=ROOT)
     summary = json.loads(next(l for l in probe.stdout.splitlines() if l.startswith("summary "))[len("summary "):])
     learning_starts = 1000 * summary["action_repeat"]
@@ -83,16 +123,23 @@ def render_ms(env_id, fast, frames=200):
     return (time.perf_counter() - start) / frames * 1000
 
 
-def run_cleanrl(python, script, env_id, learning_starts, window, seed):
+def run_cleanrl(python, script, env_id, learning_starts, window, seed, threads=1, cuda=False):
     cmd = [python, script, "--env-id", env_id, "--seed", str(seed), "--learning-starts", str(learning_starts),
-           "--total-timesteps", str(learning_starts + window), "--no-cuda"]
-    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.abspath(script))))
+           "--total-timesteps", str(learning_starts + window), "--cuda" if cuda else "--no-cuda"]
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.abspath(script))),
+               OMP_NUM_THREADS=str(threads))  # torch's CPU threads, as --threads for ours
     out = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=os.path.dirname(script), env=env).stdout
     sps = [int(v) for v in re.findall(r"^SPS: (\d+)", out, flags=re.M)]
     # the k-th line is printed at frame learning_starts + 100 k with SPS = frames / seconds since the start
     steps = [learning_starts + 100 * (k + 1) for k in range(len(sps))]
     (s0, v0), (s1, v1) = (steps[0], sps[0]), (steps[-1], sps[-1])
     return (s1 - s0) / (s1 / v1 - s0 / v0)
+
+
+def gpu_name() -> str:
+    import torch
+
+    return torch.cuda.get_device_name(0)
 
 
 def main():
@@ -109,28 +156,50 @@ def main():
     parser.add_argument("--pixel-env-id", default="cartpole-swingup")
     parser.add_argument("--pixel-batch-size", type=int, default=32)
     parser.add_argument("--pixel-window", type=int, default=800, help="learning frames measured (env frames)")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch CPU threads of every run (ours: --threads; CleanRL: OMP_NUM_THREADS)")
+    parser.add_argument("--cuda", action="store_true", help="run everything on the GPU (CleanRL too)")
+    parser.add_argument("--with-compile", action="store_true", help="add (d): (a) with --compile")
+    parser.add_argument("--threads-table", action="store_true",
+                        help="frames/s at --threads 0/1/2 for 256x2 and 3x512 critics, alone and two jobs at once")
+    parser.add_argument("--thread-sizes", nargs="+", choices=list(THREAD_SIZES), default=list(THREAD_SIZES),
+                        help="the critic sizes of --threads-table")
+    parser.add_argument("--thread-jobs", nargs="+", type=int, choices=[1, 2], default=[1, 2],
+                        help="--threads-table alone (1) and/or two identical jobs side by side (2)")
     args = parser.parse_args()
     if bool(args.cleanrl_python) != bool(args.cleanrl_script):
         parser.error("--cleanrl-python and --cleanrl-script go together")
     if args.pixels:
         return pixel_main(args)
+    if args.threads_table:
+        return threads_main(args)
+    if args.cuda:
+        import torch
 
-    results = {name: [] for name in CONFIGS}
+        if not torch.cuda.is_available():
+            parser.error("--cuda: torch sees no CUDA GPU on this machine")
+    configs = {name: flags + ["--threads", str(args.threads)] for name, flags in CONFIGS.items()}
+    if args.with_compile:
+        configs["(d) ERL-TD --compile"] = configs["(a) ERL-TD"] + ["--compile"]
+    results = {name: [] for name in configs}
     if args.cleanrl_script:
         results["CleanRL SAC"] = []
     for round_ in range(args.rounds):
-        for name, flags in CONFIGS.items():
-            results[name].append(run_ours(flags, args.env_id, args.learning_starts, args.window, args.seed))
+        for name, flags in configs.items():
+            results[name].append(run_ours(flags, args.env_id, args.learning_starts, args.window, args.seed,
+                                          cuda=args.cuda))
             print(f"round {round_ + 1}: {name}: {results[name][-1]:.1f} frames/s", flush=True)
         if args.cleanrl_script:
             results["CleanRL SAC"].append(run_cleanrl(args.cleanrl_python, args.cleanrl_script, args.env_id,
-                                                      args.learning_starts, args.window, args.seed))
+                                                      args.learning_starts, args.window, args.seed, args.threads,
+                                                      args.cuda))
             print(f"round {round_ + 1}: CleanRL SAC: {results['CleanRL SAC'][-1]:.1f} frames/s", flush=True)
 
     median = {name: statistics.median(v) for name, v in results.items()}
     lines = [f"{args.env_id}, {args.window} learning frames after {args.learning_starts} random ones, "
              f"{args.rounds} round(s), median frames/s; {datetime.date.today()}, {platform.processor() or platform.machine()}, "
-             f"{os.cpu_count()} cores", "",
+             f"{os.cpu_count()} cores, {args.threads} torch thread(s) per run, "
+             f"{'CUDA: ' + gpu_name() if args.cuda else 'CPU'}", "",
              "| configuration | frames/s | per round |", "|-|-|-|"]
     for name, value in median.items():
         lines.append(f"| {name} | {value:.1f} | {', '.join(f'{v:.1f}' for v in results[name])} |")
@@ -144,6 +213,8 @@ def main():
         lines.append("| (b) / CleanRL SAC " + ratio("(b) SAC mode", "CleanRL SAC"))
     lines.append("| (a) / (c): how much slower REDQ mode is " + ratio("(a) ERL-TD", "(c) REDQ mode"))
     lines.append("| (a) / (b): ERL-TD against its SAC mode " + ratio("(a) ERL-TD", "(b) SAC mode"))
+    if args.with_compile:
+        lines.append("| (d) / (a): what --compile gives " + ratio("(d) ERL-TD --compile", "(a) ERL-TD"))
     text = "\n".join(lines)
     print(text)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
@@ -157,13 +228,14 @@ def pixel_main(args):
     for round_ in range(args.rounds):
         for name, flags in PIXEL_CONFIGS.items():
             results[name].append(run_pixels(flags, args.pixel_env_id, args.pixel_batch_size, args.pixel_window,
-                                            args.seed))
+                                            args.seed, args.threads))
             print(f"round {round_ + 1}: {name}: {results[name][-1]:.1f} frames/s", flush=True)
         for name, fast in (("default rendering", False), ("--fast-render", True)):
             renders[name].append(render_ms(args.pixel_env_id, fast))
             print(f"round {round_ + 1}: {name}: {renders[name][-1]:.1f} ms per 84x84 frame", flush=True)
     lines = [f"{args.pixel_env_id} from pixels, batch {args.pixel_batch_size}, {args.pixel_window} learning frames "
-             f"after 1000 random agent steps, --fast-render, {args.rounds} round(s), median; {datetime.date.today()}, "
+             f"after 1000 random agent steps, --fast-render, {args.threads} torch thread(s), {args.rounds} round(s), "
+             f"median; {datetime.date.today()}, "
              f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, MUJOCO_GL="
              f"{os.environ.get('MUJOCO_GL', 'egl')}", "", "| configuration | frames/s | per round |", "|-|-|-|"]
     for name, values in results.items():

@@ -50,8 +50,45 @@ def test_unknown_variant_is_a_clear_error(tmp_path):
         run.main(["--variants", "nope", "--out", str(tmp_path)])
 
 
+@pytest.fixture
+def untracked_folder():
+    """A large untracked folder in the checkout (as a virtual environment not named .venv would be)."""
+    folder = os.path.join(ROOT, "untracked-env-for-test")
+    os.makedirs(folder, exist_ok=True)
+    with open(os.path.join(folder, "big.bin"), "wb") as f:
+        f.truncate(300 * 2 ** 20)  # 300 MiB, sparse: Ray refuses a working_dir package over its limit
+    yield folder
+    import shutil
+
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+def test_ray_ships_the_tracked_files_only(untracked_folder):
+    files = run.repository_files()
+    assert "erltd_continuous.py" in files and "benchmark/run.py" in files and "requirements.txt" in files
+    assert not any(f.startswith("untracked-env-for-test") or f.startswith("benchmark/results/") for f in files)
+    tree = run.shipped_tree()
+    try:
+        shipped = {os.path.relpath(os.path.join(d, n), tree) for d, _, ns in os.walk(tree) for n in ns}
+        assert shipped == set(files)
+    finally:
+        import shutil
+
+        shutil.rmtree(tree)
+
+
+def test_a_ray_rerun_whose_jobs_are_all_done_starts_no_ray(tmp_path, monkeypatch, capsys):
+    done = tmp_path / "Hopper-v4" / "erltd" / "seed1"
+    done.mkdir(parents=True)
+    (done / "done.json").write_text("{}")
+    monkeypatch.setitem(sys.modules, "ray", None)  # importing it would fail
+    assert run.main(["--env-ids", "Hopper-v4", "--seeds", "1", "--variants", "erltd", "--out", str(tmp_path),
+                     "--ray"]) == 0
+    assert "0 jobs to run, 1 already done" in capsys.readouterr().out
+
+
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is optional (benchmark/requirements.txt)")
-def test_local_ray_runs_the_same_grid(tmp_path):
+def test_local_ray_runs_the_same_grid(tmp_path, untracked_folder):
     # in a subprocess with a time limit, so that a Ray that cannot start fails the test instead of hanging it
     cmd = [sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--env-ids", "Hopper-v4", "--seeds", "1",
            "--variants", "erltd", "sac", "--total-timesteps", "300", "--extra", TINY, "--out", str(tmp_path),
@@ -150,3 +187,55 @@ def test_report_window_averages_each_seeds_points_up_to_each_column(tmp_path):
     # 1000: seed 1 mean(1, 3) = 2, seed 2 mean(5, 7) = 6 -> 4 ± 2; 3000: (2000, 3000] holds seed 1's 20 and 30
     # -> 25 and seed 2's 40 and 50 -> 45, so 35 ± 10 (seed 1 counts, though its last point is before 3000)
     assert "| Hopper-v4 | A | 2 | 4.0 ± 2.0 (n=2) | 35.0 ± 10.0 (n=2) |" in table
+
+
+def score_rows(table_text):
+    """The rows of the score table (the first table) of a report.py table.md."""
+    rows = []
+    for line in table_text.splitlines():
+        if line.startswith("| ") and "frames/s" in line:
+            break
+        if line.startswith("| ") and not line.startswith("| env"):
+            rows.append(line)
+    return rows
+
+
+@pytest.mark.parametrize("folder, table, flags", [
+    ("cartpole-pixels-20k", "table.md", "--frames 10000 15000 20000"),
+    ("hopper-30k", "table.md", "--frames 10000 20000 30000"),
+    ("halfcheetah-lag-50k", "table.md", "--frames 10000 20000 30000 50000"),
+    ("sac-parity-50k", "eval_return/table.md", "--frames 10000 20000 30000 50000 --tag eval/return")])
+def test_report_regenerates_a_committed_table_from_what_is_committed(tmp_path, folder, table, flags):
+    """The commands of benchmark/results/README.md, from what git holds: event files where they were committed, else
+    each job's done.json evaluation history."""
+    results = os.path.join(ROOT, "benchmark", "results", folder)
+    committed = open(os.path.join(results, table)).read()
+    assert report.main([results, *flags.split(), "--out", str(tmp_path)]) == 0
+    regenerated = (tmp_path / "table.md").read_text()
+    assert score_rows(regenerated) == score_rows(committed) and score_rows(committed)
+
+
+def write_events(folder, run_name, points):
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(os.path.join(folder, run_name))
+    for step, value in points:
+        writer.add_scalar("eval/return", value, step)
+    writer.close()
+
+
+def test_aggregate_statistics_on_known_values(tmp_path):
+    """IQM: the mean of the middle half of the runs; P(improvement): the share of run pairs one variant wins."""
+    pytest.importorskip("rliable")
+    finals = {"erltd": [1.0, 2.0, 3.0, 100.0], "sac": [0.5, 0.5, 0.5, 0.5]}  # per seed, at frame 1000
+    for env in ("EnvA-v0", "EnvB-v0"):
+        for variant, values in finals.items():
+            for seed, value in enumerate(values):
+                write_events(str(tmp_path), f"{env}__{variant}__{seed}__0", [(0, 0.0), (1000, value)])
+    assert report.main([str(tmp_path), "--frames", "1000", "--reps", "200"]) == 0
+    text = (tmp_path / "aggregate.md").read_text()
+    assert "| EnvA-v0 | erltd | 2.5 [" in text and "| EnvB-v0 | sac | 0.5 [" in text  # IQM of 1, 2, 3, 100
+    # normalised by sac's mean 0.5: erltd's scores 2, 4, 6, 200 in both envs -> IQM 5; sac's own is 1
+    assert "| erltd | 2 | 1,000 | 5.000 [" in text and "| sac | 2 | 1,000 | 1.000 [" in text
+    assert "| erltd | 2 | 1,000 | 5.000 [" in text and "| 1.00 [1.00, 1.00] |" in text  # erltd always wins
+    assert (tmp_path / "aggregate.png").stat().st_size > 1000
