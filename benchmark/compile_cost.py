@@ -20,9 +20,9 @@ sys.path.insert(0, ROOT)
 import erltd_continuous as erl  # noqa: E402
 
 
-def learner(compile_: bool, obs_dim=11, act_dim=3, filled=50_000):
+def learner(compile_: bool, bucket=32, obs_dim=11, act_dim=3, filled=50_000):
     torch.manual_seed(0)
-    args = erl.Args(critic_hidden=256, critic_layers=2, compile=compile_)
+    args = erl.Args(critic_hidden=256, critic_layers=2, compile=compile_, compile_bucket=bucket)
     buffer = erl.ReplayBuffer(1_000_000, obs_dim, act_dim, args.var_history, torch.device("cpu"))
     rng = np.random.default_rng(0)
     buffer.add(rng.normal(size=(filled, obs_dim)), rng.normal(size=(filled, obs_dim)),
@@ -42,9 +42,10 @@ def main():
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--updates", type=int, default=300, help="timed updates per batch size")
     parser.add_argument("--batch-sizes", nargs="+", type=int, default=[33, 256])
+    parser.add_argument("--bucket", type=int, default=32, help="--compile-bucket")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    eager, compiled = learner(False), learner(True)
+    eager, compiled = learner(False), learner(True, args.bucket)
     lines = [f"--compile on 256 x 2 critics, K = 4; {datetime.date.today()}, {platform.machine()}, "
              f"{os.cpu_count()} cores, {args.threads} torch thread(s), torch {torch.__version__}", "",
              "| batch (compiled: padded to) | compile s (critic + actor step) | eager ms/update | compiled ms/update |"
