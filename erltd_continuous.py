@@ -307,6 +307,8 @@ class Actor(nn.Module):
         low, high = torch.as_tensor(action_low, dtype=torch.float32), torch.as_tensor(action_high, dtype=torch.float32)
         self.register_buffer("action_scale", (high - low) / 2)
         self.register_buffer("action_bias", (high + low) / 2)
+        constant = 0.5 * math.log(2 * math.pi) + 2 * math.log(2) + torch.log(self.action_scale)  # per action dim
+        self.log_prob_offset = -float(constant.sum())  # the part of log pi(a|s) that is the same everywhere
 
     def forward(self, obs: torch.Tensor, members=None):
         x = F.relu(self.fc1(obs, members))
@@ -319,21 +321,21 @@ class Actor(nn.Module):
         return self.mean_head(x, members), log_std
 
     def sample(self, obs: torch.Tensor, noise: Optional[torch.Tensor] = None, members=None):
-        """Reparameterised action tanh(mean + std*z)*scale + bias with z drawn per sample (unless given), its
-        tanh-corrected log-probability, and the deterministic action tanh(mean)*scale + bias."""
+        """Reparameterised action tanh(mean + std*z)*scale + bias with z drawn per sample (unless given), and its
+        tanh-corrected log-probability."""
         mean, log_std = self(obs, members)
         if noise is None:
             noise = torch.randn_like(mean)
-        u = mean + log_std.exp() * noise
-        action = torch.tanh(u) * self.action_scale + self.action_bias
-        # log N(u; mean, std) - log|d action / d u|, with log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))
-        log_prob = -0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
-        log_prob = log_prob - 2 * (math.log(2) - u - F.softplus(-2 * u)) - torch.log(self.action_scale)
-        return action, log_prob.sum(-1), torch.tanh(mean) * self.action_scale + self.action_bias
+        u = torch.addcmul(mean, log_std.exp(), noise)
+        action = torch.addcmul(self.action_bias, torch.tanh(u), self.action_scale)
+        # log N(u; mean, std) - log|d action / d u|, with log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)); the
+        # terms that depend on neither u nor the weights are summed once, in log_prob_offset
+        log_prob = (2 * (u + F.softplus(-2 * u)) - 0.5 * noise.pow(2) - log_std).sum(-1)
+        return action, log_prob + self.log_prob_offset
 
     def deterministic_action(self, obs: torch.Tensor, members=None) -> torch.Tensor:
         """tanh(mean) * scale + bias, drawing no noise (evaluation must not move the training random state)."""
-        return torch.tanh(self(obs, members)[0]) * self.action_scale + self.action_bias
+        return torch.addcmul(self.action_bias, torch.tanh(self(obs, members)[0]), self.action_scale)
 
     def weight_matrices(self):
         """The weight matrices that mutation touches (biases are left alone, as in the authors' code)."""
@@ -480,7 +482,7 @@ class EnsembleSAC:
         self.online = list(self.actor.parameters()) + list(self.critic.parameters())
         self.targets = list(self.actor_target.parameters()) + list(self.critic_target.parameters())
         self.num_updates = 0
-        self.stat_sums: dict = {}
+        self.stats: dict = {}  # every update's statistics since the last pop_stats, on the device
         self.act_dim, self.bucket = act_dim, args.compile_bucket if args.compile else 1
         self.critic_step, self.actor_and_alpha_step = self.eager_critic_step, self.eager_actor_and_alpha_step
         if args.compile:  # fixed shapes: one graph per bucket; on CUDA each is replayed as a CUDA graph
@@ -492,7 +494,7 @@ class EnsembleSAC:
         """Q_k(s', a') of the target critics [K, batch] for a' ~ pi_target(s'), and log pi_target(a'|s') (or a' from
         the online actor with --next-action-actor online, as CleanRL)."""
         actor = self.actor_target if self.args.next_action_actor == "target" else self.actor
-        next_actions, next_log_prob, _ = actor.sample(next_obs[None], noise)
+        next_actions, next_log_prob = actor.sample(next_obs[None], noise)
         return self.critic_target(next_obs, next_actions[0]), next_log_prob[0]
 
     def critic_loss(self, obs, actions, target, mask=None):
@@ -503,7 +505,7 @@ class EnsembleSAC:
     def actor_loss(self, obs, alpha, mask=None, noise=None):
         """Alg. 1 l.21: alpha log pi(a|s) - mean_k Q_k(s, a), a ~ pi(s) reparameterised; critic weights detached.
         --actor-q min uses min_k Q_k instead (CleanRL's SAC)."""
-        new_actions, log_prob, _ = self.actor.sample(obs[None], noise)
+        new_actions, log_prob = self.actor.sample(obs[None], noise)
         q_all = self.critic(obs, new_actions[0], detach=True)
         q_pi = q_all.min(0).values if self.args.actor_q == "min" else q_all.mean(0)
         return masked_mean(alpha * log_prob[0] - q_pi, mask), log_prob[0].detach()
@@ -516,23 +518,23 @@ class EnsembleSAC:
         obs, actions, rewards, next_obs, terminated, idx = self.buffer.sample(batch_size, rows)  # Alg. 1 l.13
         next_noise = torch.randn(1, rows, self.act_dim, device=obs.device)
         redq = torch.randperm(args.num_q, device=obs.device)[: args.redq_subset] if args.backup == "redq" else None
+        mask = idx < self.buffer.capacity if self.bucket > 1 else None  # the real rows; None: no padding
         if self.args.compile:  # a new step of the CUDA graphs; their outputs are copied before the next graph runs
             torch.compiler.cudagraph_mark_step_begin()
-        stats = self.critic_step(obs, actions, rewards, next_obs, terminated, idx, next_noise, redq)
+        stats = self.critic_step(obs, actions, rewards, next_obs, terminated, idx, mask, next_noise, redq)
         if self.args.compile:
             stats = {key: value.clone() for key, value in stats.items()}
         if self.num_updates % args.policy_frequency == 0:  # Alg. 1 l.20-21, delayed as in the authors' code
             for _ in range(args.policy_frequency if args.policy_delay_compensation else 1):
                 noise = torch.randn(1, rows, self.act_dim, device=obs.device)
-                stats.update(self.actor_and_alpha_step(obs, idx < self.buffer.capacity, noise))
+                stats.update(self.actor_and_alpha_step(obs, mask, noise))
         target_frequency = args.target_frequency or args.policy_frequency
         if self.num_updates % target_frequency == 0:  # Alg. 1 l.22
             with torch.no_grad():
                 torch._foreach_lerp_(self.targets, self.online, args.tau)
         self.num_updates += 1
-        for key, value in stats.items():  # summed on the device: no host sync until logging
-            total, count = self.stat_sums.get(key, (0.0, 0))
-            self.stat_sums[key] = (total + value, count + 1)
+        for key, value in stats.items():  # kept on the device: no host sync (and no op) until logging
+            self.stats.setdefault(key, []).append(value)
 
     def state_dict(self) -> dict:
         modules = ("actor", "actor_target", "critic", "critic_target", "actor_optimizer", "critic_optimizer",
@@ -550,10 +552,9 @@ class EnsembleSAC:
             else:
                 getattr(self, name).load_state_dict(value)
 
-    def eager_critic_step(self, obs, actions, rewards, next_obs, terminated, idx, next_noise, redq) -> dict:
-        """Alg. 1 l.14-19 on a batch whose rows at the scratch index are padding (masked out of every mean)."""
+    def eager_critic_step(self, obs, actions, rewards, next_obs, terminated, idx, mask, next_noise, redq) -> dict:
+        """Alg. 1 l.14-19 on a batch whose rows outside `mask` (None: none) are padding at the scratch index."""
         args = self.args
-        mask = idx < self.buffer.capacity
         alpha = self.log_alpha.detach().exp()
         with torch.no_grad():  # Alg. 1 l.14-16
             q_next, next_log_prob = self.target_values(next_obs, next_noise)
@@ -574,28 +575,29 @@ class EnsembleSAC:
                 "q/sigma_history_std": masked_mean(history_std, mask)}
 
     def eager_actor_and_alpha_step(self, obs, mask, noise) -> dict:
-        """Alg. 1 l.21: one actor step, then one temperature step towards the target entropy -|A|."""
+        """Alg. 1 l.21: one actor step, then one temperature step towards the target entropy -|A|. The two losses
+        share one backward pass: they have no parameter in common and the temperature's sees log pi detached."""
         args = self.args
         actor_loss, log_prob = self.actor_loss(obs, self.log_alpha.detach().exp(), mask, noise)
+        stats, loss = {"losses/actor_loss": actor_loss.detach()}, actor_loss
+        if args.autotune:
+            alpha_loss = self.log_alpha.exp() * masked_mean(-log_prob - self.target_entropy, mask)
+            stats["losses/alpha_loss"], loss = alpha_loss.detach(), loss + alpha_loss
         self.actor_optimizer.zero_grad(set_to_none=True)
-        actor_loss.backward()
+        self.alpha_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
         if args.max_grad_norm:
             nn.utils.clip_grad_norm_(self.actor.parameters(), args.max_grad_norm, foreach=True)
         self.actor_optimizer.step()
-        stats = {"losses/actor_loss": actor_loss.detach()}
         if args.autotune:
-            alpha_loss = masked_mean(self.log_alpha.exp() * (-log_prob - self.target_entropy), mask)
-            self.alpha_optimizer.zero_grad(set_to_none=True)
-            alpha_loss.backward()
             self.alpha_optimizer.step()
-            stats["losses/alpha_loss"] = alpha_loss.detach()
         return stats
 
     def pop_stats(self) -> dict:
         """Means of the update statistics since the last call (the one host sync of logging)."""
-        out = {key: float(total) / count for key, (total, count) in self.stat_sums.items()}
+        out = {key: float(torch.stack(values).mean()) for key, values in self.stats.items()}
         out["losses/alpha"] = float(self.log_alpha.detach().exp())
-        self.stat_sums = {}
+        self.stats = {}
         return out
 
 
@@ -1216,7 +1218,7 @@ def main(args: Args) -> dict:
         while owed_updates and stop.signum is None:
             sac.update(owed_batch)
             owed_updates -= 1
-        if sac.stat_sums:
+        if sac.stats:
             stats = sac.pop_stats()
             for key, value in stats.items():
                 writer.add_scalar(key, value, global_step)

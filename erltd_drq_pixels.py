@@ -443,6 +443,8 @@ class Actor(nn.Module):
         low, high = torch.as_tensor(action_low, dtype=torch.float32), torch.as_tensor(action_high, dtype=torch.float32)
         self.register_buffer("action_scale", (high - low) / 2)
         self.register_buffer("action_bias", (high + low) / 2)
+        constant = 0.5 * math.log(2 * math.pi) + 2 * math.log(2) + torch.log(self.action_scale)  # per action dim
+        self.log_prob_offset = -float(constant.sum())  # the part of log pi(a|s) that is the same everywhere
 
     def forward(self, features: torch.Tensor, members=None):
         w, b = self.embed_norm_weight, self.embed_norm_bias
@@ -456,21 +458,21 @@ class Actor(nn.Module):
         return self.mean_head(x, members), log_std
 
     def sample(self, features: torch.Tensor, noise: Optional[torch.Tensor] = None, members=None):
-        """Reparameterised action tanh(mean + std*z)*scale + bias with z drawn per sample (unless given), its
-        tanh-corrected log-probability, and the deterministic action tanh(mean)*scale + bias."""
+        """Reparameterised action tanh(mean + std*z)*scale + bias with z drawn per sample (unless given), and its
+        tanh-corrected log-probability."""
         mean, log_std = self(features, members)
         if noise is None:
             noise = torch.randn_like(mean)
-        u = mean + log_std.exp() * noise
-        action = torch.tanh(u) * self.action_scale + self.action_bias
-        # log N(u; mean, std) - log|d action / d u|, with log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))
-        log_prob = -0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
-        log_prob = log_prob - 2 * (math.log(2) - u - F.softplus(-2 * u)) - torch.log(self.action_scale)
-        return action, log_prob.sum(-1), torch.tanh(mean) * self.action_scale + self.action_bias
+        u = torch.addcmul(mean, log_std.exp(), noise)
+        action = torch.addcmul(self.action_bias, torch.tanh(u), self.action_scale)
+        # log N(u; mean, std) - log|d action / d u|, with log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)); the
+        # terms that depend on neither u nor the weights are summed once, in log_prob_offset
+        log_prob = (2 * (u + F.softplus(-2 * u)) - 0.5 * noise.pow(2) - log_std).sum(-1)
+        return action, log_prob + self.log_prob_offset
 
     def deterministic_action(self, features: torch.Tensor, members=None) -> torch.Tensor:
         """tanh(mean) * scale + bias, drawing no noise (evaluation must not move the training random state)."""
-        return torch.tanh(self(features, members)[0]) * self.action_scale + self.action_bias
+        return torch.addcmul(self.action_bias, torch.tanh(self(features, members)[0]), self.action_scale)
 
     def weight_matrices(self):
         """The weight matrices that mutation touches (biases are left alone, as in the authors' code)."""
@@ -683,7 +685,7 @@ class EnsembleDrQ:
         self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=args.alpha_lr, **fused)
         self.online, self.targets = list(self.critic.parameters()), list(self.critic_target.parameters())
         self.num_updates = 0
-        self.stat_sums: dict = {}
+        self.stats: dict = {}  # every update's statistics since the last pop_stats, on the device
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """Conv features of the online encoder, detached: what every actor sees."""
@@ -696,7 +698,7 @@ class EnsembleDrQ:
         q_next, next_log_prob = [], []
         for _ in range(self.args.num_augmentations):
             shifted = random_shift(next_obs)
-            next_actions, log_prob, _ = self.actor.sample(self.critic.encoder(shifted)[None])
+            next_actions, log_prob = self.actor.sample(self.critic.encoder(shifted)[None])
             q_next.append(self.critic_target(shifted, next_actions[0]))
             next_log_prob.append(log_prob[0])
         return torch.stack(q_next), torch.stack(next_log_prob)
@@ -715,7 +717,7 @@ class EnsembleDrQ:
         """Alg. 1 l.21 on detached conv features (as DrQ): alpha log pi(a|s) - Q(s, a), a ~ pi(s) reparameterised, Q
         the mean of the K heads or their min (--actor-q); critic weights detached."""
         features = self.encode(obs)
-        new_actions, log_prob, _ = self.actor.sample(features[None])
+        new_actions, log_prob = self.actor.sample(features[None])
         q_all = self.critic(None, new_actions[0], detach=True, features=features)
         q_pi = q_all.min(0).values if self.actor_takes_min else q_all.mean(0)
         return (alpha * log_prob[0] - q_pi).mean(), log_prob.detach()
@@ -753,32 +755,32 @@ class EnsembleDrQ:
             with torch.no_grad():  # the whole critic, encoder included, as DrQ
                 torch._foreach_lerp_(self.targets, self.online, args.tau)
         self.num_updates += 1
-        for key, value in stats.items():  # summed on the device: no host sync until logging
-            total, count = self.stat_sums.get(key, (0.0, 0))
-            self.stat_sums[key] = (total + value, count + 1)
+        for key, value in stats.items():  # kept on the device: no host sync (and no op) until logging
+            self.stats.setdefault(key, []).append(value)
 
     def actor_and_alpha_step(self, obs, stats: dict) -> None:
-        """Alg. 1 l.21: one actor step, then one temperature step towards the target entropy -|A|."""
+        """Alg. 1 l.21: one actor step, then one temperature step towards the target entropy -|A|. The two losses
+        share one backward pass: they have no parameter in common and the temperature's sees log pi detached."""
         args = self.args
         actor_loss, log_prob = self.actor_loss(obs, self.log_alpha.detach().exp())
+        stats["losses/actor_loss"], loss = actor_loss.detach(), actor_loss
+        if args.autotune:
+            alpha_loss = self.log_alpha.exp() * (-log_prob - self.target_entropy).mean()
+            stats["losses/alpha_loss"], loss = alpha_loss.detach(), loss + alpha_loss
         self.actor_optimizer.zero_grad(set_to_none=True)
-        actor_loss.backward()
+        self.alpha_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
         if args.max_grad_norm:
             nn.utils.clip_grad_norm_(self.actor.parameters(), args.max_grad_norm, foreach=True)
         self.actor_optimizer.step()
-        stats["losses/actor_loss"] = actor_loss.detach()
         if args.autotune:
-            alpha_loss = (self.log_alpha.exp() * (-log_prob - self.target_entropy)).mean()
-            self.alpha_optimizer.zero_grad(set_to_none=True)
-            alpha_loss.backward()
             self.alpha_optimizer.step()
-            stats["losses/alpha_loss"] = alpha_loss.detach()
 
     def pop_stats(self) -> dict:
         """Means of the update statistics since the last call (the one host sync of logging)."""
-        out = {key: float(total) / count for key, (total, count) in self.stat_sums.items()}
+        out = {key: float(torch.stack(values).mean()) for key, values in self.stats.items()}
         out["losses/alpha"] = float(self.log_alpha.detach().exp())
-        self.stat_sums = {}
+        self.stats = {}
         return out
 
     def state_dict(self) -> dict:
@@ -1455,7 +1457,7 @@ def main(args: Args) -> dict:
         while owed_updates and stop.signum is None:
             drq.update(owed_batch)
             owed_updates -= 1
-        if drq.stat_sums:
+        if drq.stats:
             stats = drq.pop_stats()
             for key, value in stats.items():
                 writer.add_scalar(key, value, global_step)

@@ -17,6 +17,13 @@ its median over rounds.
 
 CleanRL's script needs gymnasium 0.29.1 (its own virtual environment); it is never part of this repository. Its
 frames/s over the same window is recovered from the cumulative "SPS:" lines it prints every 100 frames.
+
+    python benchmark/speed.py --flops [--cleanrl-python ... --cleanrl-script ...]   # [--pixels]
+
+runs every configuration once more under benchmark/count_flops.py (torch's FlopCounterMode: matrix products and
+convolutions, forward and backward) over the same window, and reports the arithmetic per learning frame and the
+frames/s ratio that arithmetic alone would allow (the reference's FLOPs per frame over a configuration's): the
+ceiling of a ratio if both ran their arithmetic equally fast and had no other cost.
 """
 import argparse
 import datetime
@@ -37,11 +44,21 @@ CONFIGS = {
 }
 
 
-def run_ours(flags, env_id, learning_starts, window, seed, copies=1, cuda=False):
+COUNT_FLOPS = os.path.join(ROOT, "benchmark", "count_flops.py")
+
+
+def counts_of(stdout: str, frames: int = 1) -> dict:
+    """The FLOPs and dispatched ops that benchmark/count_flops.py printed after the script's own output, per frame."""
+    counts = json.loads(next(line for line in stdout.splitlines() if line.startswith("flops "))[len("flops "):])
+    return {"flops": counts["total"] / frames, "ops": counts["ops"] / frames}
+
+
+def run_ours(flags, env_id, learning_starts, window, seed, copies=1, cuda=False, flops=False):
     """Learning-phase frames/s of erltd_continuous.py; with `copies` > 1, that many identical runs side by side
-    (a loaded machine, as a grid of two jobs), and their mean."""
-    cmd = [sys.executable, "-W", "ignore", os.path.join(ROOT, "erltd_continuous.py"), "--env-id", env_id,
-           "--seed", str(seed), "--learning-starts", str(learning_starts),
+    (a loaded machine, as a grid of two jobs), and their mean. With `flops`: one run's FLOPs and ops per learning frame
+    instead (the random phase does no matrix product and few ops)."""
+    cmd = [sys.executable, "-W", "ignore", *([COUNT_FLOPS] if flops else []), os.path.join(ROOT, "erltd_continuous.py"),
+           "--env-id", env_id, "--seed", str(seed), "--learning-starts", str(learning_starts),
            "--total-timesteps", str(learning_starts + window), "--eval-freq", "0", "--eval-episodes", "1",
            "--bias-eval-freq", "0", "--print-freq", "0", "--checkpoint-freq", "0",
            "--log-dir", os.path.join(ROOT, "benchmark", "out", "runs"), "--cuda" if cuda else "--no-cuda", *flags]
@@ -52,6 +69,8 @@ def run_ours(flags, env_id, learning_starts, window, seed, copies=1, cuda=False)
         out, err = run.communicate()
         if run.returncode:
             raise RuntimeError(f"{' '.join(cmd)} failed: {err.strip()[-500:]}")
+        if flops:
+            return counts_of(out, window)
         summary = json.loads(next(line for line in out.splitlines() if line.startswith("summary "))[len("summary "):])
         sps.append(summary["learning_sps"])
     return statistics.mean(sps)
@@ -94,8 +113,9 @@ PIXEL_CONFIGS = {
 }
 
 
-def run_pixels(flags, env_id, batch_size, window, seed, threads=1):
-    """Learning-phase frames/s of erltd_drq_pixels.py (--fast-render) after DrQ's 1000 random agent steps."""
+def run_pixels(flags, env_id, batch_size, window, seed, threads=1, flops=False):
+    """Learning-phase frames/s of erltd_drq_pixels.py (--fast-render) after DrQ's 1000 random agent steps; with
+    `flops`, its FLOPs and ops per learning frame instead."""
     cmd = [sys.executable, "-W", "ignore", os.path.join(ROOT, "erltd_drq_pixels.py"), "--env-id", env_id,
            "--seed", str(seed), "--batch-size", str(batch_size), "--fast-render", "--eval-freq", "0",
            "--eval-episodes", "1", "--print-freq", "0", "--bias-eval-freq", "0", "--checkpoint-freq", "0",
@@ -103,8 +123,12 @@ def run_pixels(flags, env_id, batch_size, window, seed, threads=1):
     probe = subprocess.run(cmd + ["--total-timesteps", "1"], capture_output=True, text=True, check=True, cwd=ROOT)
     summary = json.loads(next(l for l in probe.stdout.splitlines() if l.startswith("summary "))[len("summary "):])
     learning_starts = 1000 * summary["action_repeat"]
+    if flops:
+        cmd = cmd[:3] + [COUNT_FLOPS] + cmd[3:]
     out = subprocess.run(cmd + ["--total-timesteps", str(learning_starts + window)], capture_output=True, text=True,
                          check=True, cwd=ROOT).stdout
+    if flops:
+        return counts_of(out, window)
     summary = json.loads(next(l for l in out.splitlines() if l.startswith("summary "))[len("summary "):])
     return summary["learning_sps"]
 
@@ -123,12 +147,16 @@ def render_ms(env_id, fast, frames=200):
     return (time.perf_counter() - start) / frames * 1000
 
 
-def run_cleanrl(python, script, env_id, learning_starts, window, seed, threads=1, cuda=False):
-    cmd = [python, script, "--env-id", env_id, "--seed", str(seed), "--learning-starts", str(learning_starts),
-           "--total-timesteps", str(learning_starts + window), "--cuda" if cuda else "--no-cuda"]
+def run_cleanrl(python, script, env_id, learning_starts, window, seed, threads=1, cuda=False, flops=False):
+    """CleanRL's frames/s over the window (or, with `flops`, its FLOPs and ops per learning frame)."""
+    cmd = [python, *([COUNT_FLOPS] if flops else []), script, "--env-id", env_id, "--seed", str(seed),
+           "--learning-starts", str(learning_starts), "--total-timesteps", str(learning_starts + window),
+           "--cuda" if cuda else "--no-cuda"]
     env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.abspath(script))),
                OMP_NUM_THREADS=str(threads))  # torch's CPU threads, as --threads for ours
     out = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=os.path.dirname(script), env=env).stdout
+    if flops:
+        return counts_of(out, window)
     sps = [int(v) for v in re.findall(r"^SPS: (\d+)", out, flags=re.M)]
     # the k-th line is printed at frame learning_starts + 100 k with SPS = frames / seconds since the start
     steps = [learning_starts + 100 * (k + 1) for k in range(len(sps))]
@@ -164,11 +192,15 @@ def main():
                         help="frames/s at --threads 0/1/2 for 256x2 and 3x512 critics, alone and two jobs at once")
     parser.add_argument("--thread-sizes", nargs="+", choices=list(THREAD_SIZES), default=list(THREAD_SIZES),
                         help="the critic sizes of --threads-table")
+    parser.add_argument("--flops", action="store_true",
+                        help="count each configuration's FLOPs per learning frame (one run each, no timing)")
     parser.add_argument("--thread-jobs", nargs="+", type=int, choices=[1, 2], default=[1, 2],
                         help="--threads-table alone (1) and/or two identical jobs side by side (2)")
     args = parser.parse_args()
     if bool(args.cleanrl_python) != bool(args.cleanrl_script):
         parser.error("--cleanrl-python and --cleanrl-script go together")
+    if args.flops:
+        return flops_main(args)
     if args.pixels:
         return pixel_main(args)
     if args.threads_table:
@@ -215,6 +247,40 @@ def main():
     lines.append("| (a) / (b): ERL-TD against its SAC mode " + ratio("(a) ERL-TD", "(b) SAC mode"))
     if args.with_compile:
         lines.append("| (d) / (a): what --compile gives " + ratio("(d) ERL-TD --compile", "(a) ERL-TD"))
+    text = "\n".join(lines)
+    print(text)
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    with open(args.out, "w") as f:
+        f.write(text + "\n")
+
+
+def flops_main(args):
+    """FLOPs per learning frame of each configuration over the window, and the frames/s ratios they allow."""
+    threads = ["--threads", str(args.threads)]
+    if args.pixels:
+        per_frame = {name: run_pixels(flags, args.pixel_env_id, args.pixel_batch_size, args.pixel_window, args.seed,
+                                      args.threads, flops=True) for name, flags in PIXEL_CONFIGS.items()}
+        window = f"{args.pixel_env_id} from pixels, batch {args.pixel_batch_size}, {args.pixel_window} learning frames"
+        ceilings = [("(p1) / (p2)", "(p2) DrQ mode", "(p1) ERL-TD(DrQ)")]
+    else:
+        per_frame = {name: run_ours(flags + threads, args.env_id, args.learning_starts, args.window, args.seed,
+                                    flops=True) for name, flags in CONFIGS.items()}
+        window = f"{args.env_id}, {args.window} learning frames after {args.learning_starts} random ones"
+        ceilings = [("(a) / (c): how much slower REDQ mode is", "(c) REDQ mode", "(a) ERL-TD"),
+                    ("(a) / (b)", "(b) SAC mode", "(a) ERL-TD")]
+        if args.cleanrl_script:
+            per_frame["CleanRL SAC"] = run_cleanrl(args.cleanrl_python, args.cleanrl_script, args.env_id,
+                                                   args.learning_starts, args.window, args.seed, args.threads,
+                                                   flops=True)
+            ceilings = [("(a) / CleanRL SAC", "CleanRL SAC", "(a) ERL-TD"),
+                        ("(b) / CleanRL SAC", "CleanRL SAC", "(b) SAC mode")] + ceilings
+    lines = [f"{window}, seed {args.seed}: FLOPs counted by torch's FlopCounterMode (matrix products and "
+             f"convolutions, forward and backward); {datetime.date.today()}", "",
+             "| configuration | MFLOP per learning frame | ops per learning frame |", "|-|-|-|"]
+    lines += [f"| {name} | {c['flops'] / 1e6:.0f} | {c['ops']:.0f} |" for name, c in per_frame.items()]
+    lines += ["", "| frames/s ratio | what the arithmetic allows | ratio of ops |", "|-|-|-|"]
+    lines += [f"| {name} | {per_frame[top]['flops'] / per_frame[bottom]['flops']:.2f} | "
+              f"{per_frame[top]['ops'] / per_frame[bottom]['ops']:.2f} |" for name, top, bottom in ceilings]
     text = "\n".join(lines)
     print(text)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)

@@ -1,4 +1,5 @@
-"""benchmark/run.py (local pool, local Ray when installed) and benchmark/report.py on event files written here."""
+"""benchmark/run.py (local pool, local Ray when installed), benchmark/report.py on event files written here, and
+benchmark/count_flops.py."""
 import importlib.util
 import json
 import os
@@ -13,6 +14,7 @@ from conftest import ROOT
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 import report  # noqa: E402
 import run  # noqa: E402
+import speed  # noqa: E402
 
 TINY = ("--learning-starts 100 --critic-hidden 16 --critic-layers 1 --actor-hidden 16 --pop-size 2 --batch-size 16 "
         "--eval-freq 100 --eval-episodes 1 --bias-eval-freq 0 --print-freq 0 --buffer-size 1000")
@@ -239,3 +241,18 @@ def test_aggregate_statistics_on_known_values(tmp_path):
     assert "| erltd | 2 | 1,000 | 5.000 [" in text and "| sac | 2 | 1,000 | 1.000 [" in text
     assert "| erltd | 2 | 1,000 | 5.000 [" in text and "| 1.00 [1.00, 1.00] |" in text  # erltd always wins
     assert (tmp_path / "aggregate.png").stat().st_size > 1000
+
+
+def test_count_flops_counts_a_scripts_matrix_products_forward_and_backward(tmp_path):
+    script = tmp_path / "two_products.py"
+    script.write_text("import sys, torch\n"
+                      "x = torch.randn(8, 16, requires_grad=True)\n"
+                      "w = torch.randn(16, 4)\n"
+                      "(x @ w).sum().backward()  # forward 2*8*16*4, backward to x only: the same again\n"
+                      "torch.bmm(torch.randn(3, 5, 6), torch.randn(3, 6, 7))  # 2*3*5*6*7\n"
+                      "print('args', sys.argv[1:])\n")
+    out = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "count_flops.py"), str(script), "--x", "1"],
+                         capture_output=True, text=True, check=True).stdout
+    assert "args ['--x', '1']" in out
+    counts = speed.counts_of(out)
+    assert counts["flops"] == 2 * (2 * 8 * 16 * 4) + 2 * 3 * 5 * 6 * 7 and counts["ops"] >= 6

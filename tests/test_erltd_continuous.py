@@ -215,20 +215,23 @@ def test_batched_ensemble_equals_k_independent_mlps(norm, activation):
         assert torch.allclose(q[i], expected, atol=1e-5)
 
 
-def test_actor_draws_noise_per_sample_and_corrects_the_log_prob_for_tanh():
+@pytest.mark.parametrize("low, high", [([-2.0, -2.0], [2.0, 2.0]), ([-1.0, 0.0], [3.0, 0.5])])
+def test_actor_draws_noise_per_sample_and_corrects_the_log_prob_for_tanh(low, high):
     torch.manual_seed(0)
-    actor = erl.Actor(1, 3, 2, 16, action_low=[-2.0, -2.0], action_high=[2.0, 2.0])
+    actor = erl.Actor(1, 3, 2, 16, action_low=low, action_high=high)
+    low, high = torch.tensor(low), torch.tensor(high)
+    scale, bias = (high - low) / 2, (high + low) / 2
     obs = torch.randn(1, 1, 3).expand(1, 500, 3)  # the same state 500 times
-    action, log_prob, mean_action = actor.sample(obs)
+    action, log_prob = actor.sample(obs)
     assert action.std(1).min() > 0  # per-sample noise (the authors share one z across the batch)
-    assert (action.abs() <= 2.0).all()
-    # density of a = 2 tanh(u), u ~ N(m, s): check against torch's transformed distribution
+    assert (action >= low).all() and (action <= high).all()
+    # density of a = scale tanh(u) + bias, u ~ N(m, s): check against torch's transformed distribution
     mean, log_std = actor(obs)
     base = torch.distributions.Normal(mean, log_std.exp())
-    u = torch.atanh((action / 2.0).clamp(-0.999999, 0.999999))
-    expected = (base.log_prob(u) - torch.log(2.0 * (1 - torch.tanh(u) ** 2))).sum(-1)
+    u = torch.atanh(((action - bias) / scale).clamp(-0.999999, 0.999999))
+    expected = (base.log_prob(u) - torch.log(scale * (1 - torch.tanh(u) ** 2))).sum(-1)
     assert torch.allclose(log_prob, expected, atol=1e-3)
-    assert torch.allclose(mean_action, 2.0 * torch.tanh(mean))
+    assert torch.allclose(actor.deterministic_action(obs), scale * torch.tanh(mean) + bias)
 
 
 def test_tanh_log_std_lies_in_cleanrl_bounds_and_starts_at_its_midpoint():
@@ -602,7 +605,7 @@ def test_next_actions_and_log_probs_come_from_the_target_actor_and_it_is_soft_up
         q_next, log_prob = sac.target_values(next_obs)
         torch.manual_seed(7)
         actor = sac.actor_target if which == "target" else sac.actor
-        actions, expected_log_prob, _ = actor.sample(next_obs[None])
+        actions, expected_log_prob = actor.sample(next_obs[None])
         assert torch.allclose(q_next, sac.critic_target(next_obs, actions[0]))
         assert torch.allclose(log_prob, expected_log_prob[0])
     sac = sac_setup(tau=0.1)
@@ -614,6 +617,27 @@ def test_next_actions_and_log_probs_come_from_the_target_actor_and_it_is_soft_up
     assert not all(torch.equal(a, b) for a, b in zip(target_before, sac.actor_target.parameters()))
     for old, new, online in zip(critic_target_before, sac.critic_target.parameters(), sac.critic.parameters()):
         assert torch.allclose(new, old + 0.1 * (online - old), atol=1e-6)
+
+
+def test_the_temperature_steps_on_its_own_loss_and_the_actor_on_its_own():
+    """Alg. 1 l.21: one backward pass serves both steps; each parameter must get exactly its own loss's gradient."""
+    sac = sac_setup(max_grad_norm=0.0)
+    obs, noise = torch.randn(16, 3), torch.randn(1, 16, 2)
+    alpha = sac.log_alpha.detach().exp()
+    actor_loss, log_prob = sac.actor_loss(obs, alpha, None, noise)
+    expected = torch.autograd.grad(actor_loss, list(sac.actor.parameters()))
+    expected_alpha_grad = alpha * (-log_prob - sac.target_entropy).mean()  # d/d log(alpha) of alpha * gap
+    log_alpha_before = sac.log_alpha.item()
+    stats = sac.eager_actor_and_alpha_step(obs, None, noise)
+    for p, g in zip(sac.actor.parameters(), expected):
+        assert torch.allclose(p.grad, g, atol=1e-6)
+    assert sac.log_alpha.grad.item() == pytest.approx(expected_alpha_grad.item(), rel=1e-5)
+    assert stats["losses/alpha_loss"].item() == pytest.approx(expected_alpha_grad.item(), rel=1e-5)
+    # Adam's first step moves log(alpha) by its learning rate against the gradient's sign
+    step = sac.log_alpha.item() - log_alpha_before
+    assert step == pytest.approx(-sac.args.alpha_lr * np.sign(expected_alpha_grad.item()), rel=1e-3)
+    assert adam_steps(sac.actor_optimizer) == adam_steps(sac.alpha_optimizer) == 1
+    assert sac.critic.out.weight.grad is None  # the critic is only read
 
 
 def adam_steps(optimizer):
@@ -663,10 +687,13 @@ def padded_batch(sac, real, rows, seed=5):
 
 
 def one_update(sac, batch, next_noise, actor_noise, compiled=False):
+    """One critic and one actor/temperature step on `batch`; unpadded batches go in with mask None, as update()'s."""
     critic_step = sac.critic_step if compiled else sac.eager_critic_step
     actor_step = sac.actor_and_alpha_step if compiled else sac.eager_actor_and_alpha_step
-    stats = dict(critic_step(*batch, next_noise, None))
-    stats.update(actor_step(batch[0], batch[-1] < sac.buffer.capacity, actor_noise))
+    mask = batch[-1] < sac.buffer.capacity
+    mask = None if mask.all() else mask
+    stats = dict(critic_step(*batch, mask, next_noise, None))
+    stats.update(actor_step(batch[0], mask, actor_noise))
     return {k: v.item() for k, v in stats.items()}
 
 
@@ -768,7 +795,8 @@ def test_saved_model_loads_with_weights_only_and_evaluates(erltd_run):
     ckpt = torch.load(path, weights_only=True)
     population = erl.Actor(3, 11, 3, 32, [-1] * 3, [1] * 3)
     population.load_state_dict(ckpt["population"])
-    assert torch.allclose(elite.sample(obs)[2], population.sample(obs, members=[ckpt["elite_index"]])[2])
+    assert torch.allclose(elite.deterministic_action(obs),
+                          population.deterministic_action(obs, members=[ckpt["elite_index"]]))
     result = erl.main(tiny_args(evaluate_checkpoint=path))
     assert set(result) == {"rl_return", "elite_return"} and all(np.isfinite(list(result.values())))
 

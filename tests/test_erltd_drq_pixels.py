@@ -175,6 +175,26 @@ def tiny_learner(**overrides):
     return pixels.EnsembleDrQ((3, 16, 16), 2, -np.ones(2), np.ones(2), args, buffer, torch.device("cpu"))
 
 
+def test_the_pixel_temperature_steps_on_its_own_loss_and_the_actor_on_its_own():
+    """Alg. 1 l.21 with DrQ's actor: one backward pass, each parameter gets exactly its own loss's gradient."""
+    torch.manual_seed(0)
+    drq = tiny_learner(max_grad_norm=0.0)
+    obs = torch.rand(6, 3, 16, 16) * 255
+    alpha = drq.log_alpha.detach().exp()
+    torch.manual_seed(1)
+    actor_loss, log_prob = drq.actor_loss(obs, alpha)
+    expected = torch.autograd.grad(actor_loss, list(drq.actor.parameters()))
+    expected_alpha_grad = alpha * (-log_prob - drq.target_entropy).mean()
+    torch.manual_seed(1)  # the same action noise again
+    stats = {}
+    drq.actor_and_alpha_step(obs, stats)
+    for p, g in zip(drq.actor.parameters(), expected):
+        assert torch.allclose(p.grad, g, atol=1e-6)
+    assert drq.log_alpha.grad.item() == pytest.approx(expected_alpha_grad.item(), rel=1e-5)
+    assert stats["losses/alpha_loss"].item() == pytest.approx(expected_alpha_grad.item(), rel=1e-5)
+    assert all(p.grad is None for p in drq.critic.parameters())  # critic and encoder are only read
+
+
 @pytest.mark.parametrize("overrides, takes_min", [(dict(backup="min"), True), (dict(backup="tv"), False),
                                                   (dict(backup="min", actor_q="mean"), False),
                                                   (dict(backup="tv", actor_q="min"), True)])
