@@ -329,7 +329,7 @@ class Actor(nn.Module):
         u = torch.addcmul(mean, log_std.exp(), noise)
         action = torch.addcmul(self.action_bias, torch.tanh(u), self.action_scale)
         # log N(u; mean, std) - log|d action / d u|, with log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)); the
-        # terms that depend on neither u nor the weights are summed once, in log_prob_offset
+        # constant terms (log sqrt(2 pi), 2 log 2, log scale) are summed once, in log_prob_offset
         log_prob = (2 * (u + F.softplus(-2 * u)) - 0.5 * noise.pow(2) - log_std).sum(-1)
         return action, log_prob + self.log_prob_offset
 
@@ -594,7 +594,7 @@ class EnsembleSAC:
         return stats
 
     def pop_stats(self) -> dict:
-        """Means of the update statistics since the last call (the one host sync of logging)."""
+        """Means of the update statistics since the last call (logging's host syncs, one per statistic)."""
         out = {key: float(torch.stack(values).mean()) for key, values in self.stats.items()}
         out["losses/alpha"] = float(self.log_alpha.detach().exp())
         self.stats = {}
