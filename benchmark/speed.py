@@ -44,6 +44,15 @@ CONFIGS = {
 }
 
 
+def write_table(lines, out: str) -> None:
+    """Print the table and write it to `out`."""
+    text = "\n".join(lines)
+    print(text)
+    os.makedirs(os.path.dirname(out), exist_ok=True)
+    with open(out, "w") as f:
+        f.write(text + "\n")
+
+
 COUNT_FLOPS = os.path.join(ROOT, "benchmark", "count_flops.py")
 
 
@@ -100,11 +109,7 @@ def threads_main(args):
         for copies in args.thread_jobs:
             cells = [f"{statistics.median(results[(size, copies, t)]):.1f}" for t in (0, 1, 2)]
             lines.append(f"| {size} | {copies} | " + " | ".join(cells) + " |")
-    text = "\n".join(lines)
-    print(text)
-    os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    with open(args.out, "w") as f:
-        f.write(text + "\n")
+    write_table(lines, args.out)
 
 
 PIXEL_CONFIGS = {
@@ -247,11 +252,7 @@ def main():
     lines.append("| (a) / (b): ERL-TD against its SAC mode " + ratio("(a) ERL-TD", "(b) SAC mode"))
     if args.with_compile:
         lines.append("| (d) / (a): what --compile gives " + ratio("(d) ERL-TD --compile", "(a) ERL-TD"))
-    text = "\n".join(lines)
-    print(text)
-    os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    with open(args.out, "w") as f:
-        f.write(text + "\n")
+    write_table(lines, args.out)
 
 
 def flops_main(args):
@@ -281,11 +282,7 @@ def flops_main(args):
     lines += ["", "| frames/s ratio | what the arithmetic allows | ratio of ops |", "|-|-|-|"]
     lines += [f"| {name} | {per_frame[top]['flops'] / per_frame[bottom]['flops']:.2f} | "
               f"{per_frame[top]['ops'] / per_frame[bottom]['ops']:.2f} |" for name, top, bottom in ceilings]
-    text = "\n".join(lines)
-    print(text)
-    os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    with open(args.out, "w") as f:
-        f.write(text + "\n")
+    write_table(lines, args.out)
 
 
 def pixel_main(args):
@@ -311,11 +308,7 @@ def pixel_main(args):
     lines += ["", "| rendering | ms per frame | per round |", "|-|-|-|"]
     for name, values in renders.items():
         lines.append(f"| {name} | {statistics.median(values):.1f} | {', '.join(f'{v:.1f}' for v in values)} |")
-    text = "\n".join(lines)
-    print(text)
-    os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    with open(args.out, "w") as f:
-        f.write(text + "\n")
+    write_table(lines, args.out)
 
 
 if __name__ == "__main__":
