@@ -1408,7 +1408,8 @@ def main(args: Args) -> dict:
     if ckpt is None:
         writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
         writer.add_scalar("charts/buffer_bytes", buffer.nbytes(), 0)
-    start_time, learning_start_time, learning_start_step, last_print = time.time(), None, None, (global_step, time.time())
+    start_time, start_step = time.time(), global_step  # frames/s of this process's frames (a resumed run's too)
+    learning_start_time, learning_start_step, last_print = None, None, (global_step, time.time())
 
     def evaluate_and_report(final: bool = False) -> None:
         """Evaluation, Q bias and the progress line, whichever is due at `global_step` (all of them at the end)."""
@@ -1437,8 +1438,8 @@ def main(args: Args) -> dict:
             while next_bias <= global_step:
                 next_bias += args.bias_eval_freq
         if global_step >= next_print:  # ETA from the learning phase's speed: the random phase is much faster
-            if learning_start_time is None or global_step == learning_start_step:
-                eta = "after the random phase"
+            if learning_start_time is None or global_step == learning_start_step:  # (or just resumed)
+                eta = "after the random phase" if learning_start_time is None else "on the next line"
             else:
                 seconds = (args.total_timesteps - global_step) * (time.time() - learning_start_time) / (
                     global_step - learning_start_step)
@@ -1464,8 +1465,8 @@ def main(args: Args) -> dict:
             if population is not None:  # the batch of the updates that paid for the population's frames
                 writer.add_scalar("charts/dynamic_batch_size", owed_batch, global_step)
             stop_if_not_finite(stats, global_step, checkpoint_path, checkpoint_step)
-        if global_step:
-            writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
+        if global_step > start_step:
+            writer.add_scalar("charts/SPS", int((global_step - start_step) / (time.time() - start_time)), global_step)
 
         # ---- a generation boundary, no episode half played: checkpoint when due, asked to stop, or at the end (so
         # that a larger --total-timesteps can extend the run), then stop or end

@@ -18,7 +18,7 @@ import torch.nn.functional as F
 
 import erltd_continuous as erl
 import erltd_drq_pixels as pixels
-from conftest import ROOT, assert_one_line_error
+from conftest import ROOT, assert_one_line_error, assert_resumed_frames_per_second_are_its_own
 
 # The parts of the method that both scripts implement meet one specification: each script, copied alone, must pass.
 BOTH = pytest.mark.parametrize("script", [erl, pixels], ids=["state", "pixels"])
@@ -967,7 +967,8 @@ def test_a_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_as_the
         time.sleep(0.01)
     killed.send_signal(signal.SIGKILL)
     killed.wait()
-    assert 600 <= torch.load(os.path.join(run_dir, "checkpoint.pt"), weights_only=True)["counters"]["global_step"] < 1500
+    resumed_at = torch.load(os.path.join(run_dir, "checkpoint.pt"), weights_only=True)["counters"]["global_step"]
+    assert 600 <= resumed_at < 1500
     resumed = script("--resume", run_dir)
     out, err = resumed.communicate(timeout=300)
     assert resumed.returncode == 0, err
@@ -982,6 +983,7 @@ def test_a_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_as_the
     events.Reload()
     steps = [e.step for e in events.Scalars("eval/return")]
     assert steps == sorted(set(steps)) == [h["frames"] for h in reference["eval_history"]]
+    assert_resumed_frames_per_second_are_its_own(run_dir, resumed_at)
 
 
 def test_a_kill_during_the_checkpoint_write_leaves_the_previous_checkpoint_loadable(tmp_path, monkeypatch):

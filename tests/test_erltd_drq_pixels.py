@@ -16,7 +16,7 @@ import torch.nn.functional as F
 
 pytest.importorskip("dm_control")
 import erltd_drq_pixels as pixels  # noqa: E402
-from conftest import ROOT, assert_one_line_error  # noqa: E402
+from conftest import ROOT, assert_one_line_error, assert_resumed_frames_per_second_are_its_own  # noqa: E402
 
 
 def test_random_shift_moves_each_sample_by_whole_pixels_within_4_and_differently():
@@ -362,6 +362,7 @@ def test_a_pixel_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_
         time.sleep(0.01)
     killed.send_signal(signal.SIGKILL)
     killed.wait()
+    resumed_at = torch.load(found[0], weights_only=True)["counters"]["global_step"]
     resumed = pixel_script("--resume", os.path.dirname(found[0]))
     out, err = resumed.communicate(timeout=600)
     assert resumed.returncode == 0, err
@@ -371,6 +372,7 @@ def test_a_pixel_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_
     theirs = torch.load(reference["model_path"], weights_only=True)
     for part in ("rl_actor", "critic", "population"):
         assert all(torch.equal(mine[part][k], theirs[part][k]) for k in theirs[part]), part
+    assert_resumed_frames_per_second_are_its_own(os.path.dirname(found[0]), resumed_at)
 
 
 def test_sigterm_checkpoints_a_pixel_run_in_one_line(tmp_path):
