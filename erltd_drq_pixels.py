@@ -1438,8 +1438,10 @@ def main(args: Args) -> dict:
             while next_bias <= global_step:
                 next_bias += args.bias_eval_freq
         if global_step >= next_print:  # ETA from the learning phase's speed: the random phase is much faster
-            if learning_start_time is None or global_step == learning_start_step:  # (or just resumed)
-                eta = "after the random phase" if learning_start_time is None else "on the next line"
+            if learning_start_time is None:
+                eta = "after the random phase"
+            elif global_step == learning_start_step:  # the learning phase (or the resumed process) just began
+                eta = "on the next line"
             else:
                 seconds = (args.total_timesteps - global_step) * (time.time() - learning_start_time) / (
                     global_step - learning_start_step)
