@@ -13,7 +13,8 @@ Finds every TensorBoard run below the given folders (any depth; a run's name is 
                interquartile mean (IQM) over seeds with a 95% stratified-bootstrap confidence interval; over envs,
                the IQM of scores normalised per env by the `--reference` variant's mean there, and the probability
                that a run of each variant beats a run of the reference (averaged over envs), each with its CI;
-  aggregate.png those aggregate IQMs and CIs per frame count (needs `pip install rliable`; skipped without it).
+  aggregate.png those aggregate IQMs and CIs per frame count, each variant labelled with the number of envs its
+               aggregate covers (needs `pip install rliable`; skipped without it).
 Runs without events, without the tag, or too short for a frame count are listed as skipped, with the reason. A job
 folder of benchmark/run.py whose TensorBoard run is missing falls back to the evaluation history of its done.json
 (eval/return, eval/rl_return and eval/elite_return only; no frames/s).
@@ -202,7 +203,7 @@ def aggregate_tables(groups, frames, tag, reference, reps=2000, window=0, digits
             y = np.array([t[:n_theirs] for t in theirs]).T
             scale = np.abs(y.mean(0)) + 1e-8
             point, ci = rly.get_interval_estimates({variant: x / scale}, iqm, reps=reps)
-            aggregates[f][variant] = (point[variant][0], ci[variant][0, 0], ci[variant][1, 0])
+            aggregates[f][variant] = (point[variant][0], ci[variant][0, 0], ci[variant][1, 0], len(shared))
             cell = f"{point[variant][0]:.3f} [{ci[variant][0, 0]:.3f}, {ci[variant][1, 0]:.3f}]"
             if variant == reference:
                 improvement = "—"
@@ -227,7 +228,8 @@ def plot_aggregates(aggregates, path, reference):
         points = np.array([by_variant[n][0] for n in names])
         errors = np.array([[by_variant[n][0] - by_variant[n][1], by_variant[n][2] - by_variant[n][0]] for n in names])
         ax.errorbar(points, range(len(names)), xerr=errors.T, fmt="o", capsize=4)
-        ax.set_yticks(range(len(names)), names)
+        # a variant run on fewer envs than another is not comparable with it at a glance: its label says so
+        ax.set_yticks(range(len(names)), [f"{n} ({by_variant[n][3]} env{'s' * (by_variant[n][3] > 1)})" for n in names])
         ax.axvline(1.0, color="grey", lw=0.8, ls="--")
         ax.set_title(f"{frame:,} frames")
         ax.set_xlabel(f"IQM of score / {reference}'s mean")

@@ -243,6 +243,20 @@ def test_aggregate_statistics_on_known_values(tmp_path):
     assert (tmp_path / "aggregate.png").stat().st_size > 1000
 
 
+def test_aggregate_over_envs_counts_only_the_envs_a_variant_was_run_on(tmp_path):
+    """An ablation run on one env of two is aggregated over that env alone, and says so (table and plot label)."""
+    pytest.importorskip("rliable")
+    for env, variant, value in [("EnvA-v0", "sac", 1.0), ("EnvB-v0", "sac", 1.0), ("EnvA-v0", "erltd", 2.0),
+                                ("EnvB-v0", "erltd", 2.0), ("EnvA-v0", "mean", 3.0)]:
+        for seed in range(3):
+            write_events(str(tmp_path), f"{env}__{variant}__{seed}__0", [(0, 0.0), (1000, value)])
+    groups, _ = report.collect([str(tmp_path)], "eval/return", [1000])
+    lines, aggregates = report.aggregate_tables(groups, [1000], "eval/return", "sac", reps=50)
+    text = "\n".join(lines)
+    assert "| mean | 1 | 1,000 | 3.000 [" in text and "| erltd | 2 | 1,000 | 2.000 [" in text
+    assert aggregates[1000]["mean"][3] == 1 and aggregates[1000]["erltd"][3] == 2
+
+
 def test_count_flops_counts_a_scripts_matrix_products_forward_and_backward(tmp_path):
     script = tmp_path / "two_products.py"
     script.write_text("import sys, torch\n"
