@@ -208,7 +208,8 @@ def score_rows(table_text):
     ("halfcheetah-lag-50k", "table.md", "--frames 10000 20000 30000 50000"),
     ("sac-parity-50k", "eval_return/table.md", "--frames 10000 20000 30000 50000 --tag eval/return"),
     ("mujoco-100k", "table.md", "--frames 25000 50000 100000 --reps 20"),  # reps: aggregate.md is not compared
-    ("mujoco-100k", "last-20k/rl_return/table.md", "--frames 50000 100000 --window 20000 --tag eval/rl_return --reps 20")])
+    ("mujoco-100k", "last-20k/rl_return/table.md",
+     "--frames 50000 100000 --window 20000 --tag eval/rl_return --reps 20")])
 def test_report_regenerates_a_committed_table_from_what_is_committed(tmp_path, folder, table, flags):
     """The commands of benchmark/results/README.md, from what git holds: event files where they were committed, else
     each job's done.json evaluation history."""
