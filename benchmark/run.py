@@ -27,6 +27,12 @@ with `--cleanrl-python` from a venv that has its dependencies: gymnasium 0.29.1)
 env, seed, frames and threads (OMP_NUM_THREADS) and `--cleanrl-extra` flags; its TensorBoard run lands in the job's
 `runs/` under the name `<env>__cleanrl__<seed>__<time>`. Compare it with `sac-cleanrl`, our SAC mode on CleanRL's
 schedule, networks and learning rates (local pool only).
+
+The variant `authors` runs the authors' own ERL-TD code (`--authors-dir`, a checkout of 2019cyf/ERL-TD, unmodified)
+through benchmark/authors_compat.py with `--authors-python` from a venv that has numpy<2, gymnasium, mujoco, torch,
+scipy, fastrand and tensorboard, at their defaults with the grid's env, seed and frames (`--authors-extra` adds
+their own flags); its test returns land as `eval/rl_return` in the job's `runs/<env>__authors__<seed>__<time>`
+(local pool only; their code has no checkpoint, so an interrupted job restarts).
 """
 import argparse
 import concurrent.futures
@@ -51,6 +57,11 @@ VARIANTS = {
                     "--alpha-lr", "1e-3", "--policy-delay-compensation", "--target-frequency", "1",
                     "--next-action-actor", "online", "--actor-q", "min", "--critic-norm", "none",
                     "--critic-activation", "relu", "--actor-log-std", "tanh", "--max-grad-norm", "0"],
+    # ERL-TD (population, K = 4 TV critics, distillation, mean-Q actor) on sac-cleanrl's SAC core: its learning
+    # rates, temperature schedule, target updates, a' from the actor, plain ReLU critics, tanh log-std, no clipping
+    "erltd-cleanrl": ["--q-lr", "1e-3", "--policy-lr", "3e-4", "--alpha-lr", "1e-3", "--policy-delay-compensation",
+                      "--target-frequency", "1", "--next-action-actor", "online", "--critic-norm", "none",
+                      "--critic-activation", "relu", "--actor-log-std", "tanh", "--max-grad-norm", "0"],
     "tv": ["--backup", "tv"],  # Fig. 7(b)
     "mean": ["--backup", "mean"],  # Fig. 7(b) NV
     "var": ["--backup", "var"],  # Fig. 7(b) NT
@@ -61,6 +72,18 @@ VARIANTS = {
     "distill-authors": ["--mutation", "distill-authors"],
     **{f"k{k}": ["--num-q", str(k)] for k in (2, 3, 4, 5)},  # Fig. 7(c)
 }
+# sac-cleanrl with one of the authors' settings switched back on at a time (which of them makes SAC start late)
+AUTHORS_SETTINGS = {
+    "log-std-clamp": ["--actor-log-std", "clamp"],
+    "target-actor": ["--next-action-actor", "target"],
+    "layernorm-leaky-critics": ["--critic-norm", "layernorm", "--critic-activation", "leaky_relu"],
+    "mean-q-actor": ["--actor-q", "mean"],
+    "authors-lrs": ["--q-lr", "6e-4", "--policy-lr", "6e-4"],
+    "authors-temperature": ["--alpha-lr", "3e-4", "--no-policy-delay-compensation"],
+    "grad-clip": ["--max-grad-norm", "10"],
+    "target-every-actor-step": ["--target-frequency", "0"],
+}
+VARIANTS.update({f"sac-cleanrl+{name}": VARIANTS["sac-cleanrl"] + flags for name, flags in AUTHORS_SETTINGS.items()})
 
 
 def script_for(env_id: str) -> str:
@@ -85,6 +108,15 @@ def cleanrl_command(python, script, env_id, seed, total_timesteps, extra):
     return cmd + (["--total-timesteps", str(total_timesteps)] if total_timesteps else []) + extra
 
 
+def authors_command(python, authors_dir, env_id, seed, total_timesteps, extra):
+    compat = os.path.join(ROOT, "benchmark", "authors_compat.py")
+    return [python, compat, "--authors-dir", authors_dir, "--total-timesteps", str(total_timesteps or 1_000_000),
+            "--exp-name", "authors", "--log-dir", "runs", "--", f"-env={env_id}", f"-seed={seed}", *extra]
+
+
+REFERENCES = ("cleanrl", "authors")  # variants that run someone else's code, not one of our scripts
+
+
 def latest_checkpoint(workdir):
     """The run folder (relative to `workdir`) of the newest `runs/*/checkpoint.pt` in a job folder, or None."""
     found = [os.path.join(folder, "checkpoint.pt") for folder, _, names in os.walk(os.path.join(workdir, "runs"))
@@ -102,10 +134,10 @@ def strict_summary(text):
         return None
 
 
-def run_job(cmd, workdir, threads=None):
+def run_job(cmd, workdir, threads=None, reference="cleanrl"):
     """Run one job in `workdir` (its log goes to log.txt); returns (exit code, the script's summary or None).
-    A job that is not one of our scripts (the CleanRL reference) has no summary line: its summary records the
-    command, once it exited 0 and left a TensorBoard run."""
+    A job that is not one of our scripts (a reference: CleanRL or the authors' code) has no summary line: its summary
+    records the reference and the command, once it exited 0 and left a TensorBoard run."""
     os.makedirs(workdir, exist_ok=True)
     ours = os.path.basename(cmd[0]) in (STATE_SCRIPT, PIXEL_SCRIPT)
     resume = latest_checkpoint(workdir) if ours else None
@@ -124,7 +156,7 @@ def run_job(cmd, workdir, threads=None):
     if not ours:
         has_events = any(n.startswith("events.out.tfevents") for _, _, ns in os.walk(os.path.join(workdir, "runs"))
                          for n in ns)
-        return rc, ({"reference": "cleanrl", "command": cmd} if rc == 0 and has_events else None)
+        return rc, ({"reference": reference, "command": cmd} if rc == 0 and has_events else None)
     summary = None
     with open(os.path.join(workdir, "log.txt")) as log:
         for line in log:
@@ -211,6 +243,9 @@ def main(argv=None):
     parser.add_argument("--cleanrl-python", help="python of the venv that runs CleanRL (for the variant cleanrl)")
     parser.add_argument("--cleanrl-script", help="CleanRL's sac_continuous_action.py (for the variant cleanrl)")
     parser.add_argument("--cleanrl-extra", default="", help="flags of every cleanrl job, e.g. '--learning-starts 5000'")
+    parser.add_argument("--authors-python", help="python of the venv that runs the authors' code (variant authors)")
+    parser.add_argument("--authors-dir", help="a checkout of 2019cyf/ERL-TD (for the variant authors)")
+    parser.add_argument("--authors-extra", default="", help="run_re2.py flags of every authors job, e.g. '-pop_size=5'")
     args = parser.parse_args(argv)
 
     variants = {}
@@ -221,6 +256,13 @@ def main(argv=None):
                 parser.error("the variant cleanrl needs --cleanrl-python and an existing --cleanrl-script")
             if args.ray or args.ray_address:
                 parser.error("the variant cleanrl runs on the local pool only (drop --ray)")
+            variants[name] = None
+        elif name == "authors":
+            if not (args.authors_python and args.authors_dir
+                    and os.path.isfile(os.path.join(args.authors_dir, "run_re2.py"))):
+                parser.error("the variant authors needs --authors-python and an --authors-dir that holds run_re2.py")
+            if args.ray or args.ray_address:
+                parser.error("the variant authors runs on the local pool only (drop --ray)")
             variants[name] = None
         elif flags:
             variants[name] = shlex.split(flags)
@@ -241,12 +283,15 @@ def main(argv=None):
                 if os.path.isfile(os.path.join(workdir, "done.json")):
                     skipped += 1
                     continue
-                if flags is None:
+                if name == "authors":
+                    cmd = authors_command(args.authors_python, os.path.abspath(args.authors_dir), env_id, seed,
+                                          args.total_timesteps, shlex.split(args.authors_extra))
+                elif flags is None:
                     cmd = cleanrl_command(args.cleanrl_python, args.cleanrl_script, env_id, seed,
                                           args.total_timesteps, shlex.split(args.cleanrl_extra))
                 else:
                     cmd = job_command(env_id, name, seed, flags, args.total_timesteps, args.threads, extra)
-                jobs.append((workdir, cmd))
+                jobs.append((workdir, cmd, name if name in REFERENCES else None))
     print(f"{len(jobs)} jobs to run, {skipped} already done (in {args.out})", flush=True)
     start, done, failed = time.time(), 0, []
 
@@ -274,7 +319,7 @@ def main(argv=None):
         ray.init(address=args.ray_address, runtime_env={"working_dir": tree}, log_to_driver=False)
         remote = ray.remote(num_cpus=args.threads, num_gpus=args.gpus)(run_job_on_ray_worker)
         pending = {remote.remote(cmd, os.path.abspath(workdir) if args.ray_shared_out else None): workdir
-                   for workdir, cmd in jobs}
+                   for workdir, cmd, _ in jobs}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=args.progress_every)
             for ref in ready:
@@ -293,7 +338,8 @@ def main(argv=None):
         shutil.rmtree(tree, ignore_errors=True)
     elif jobs:
         with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
-            pending = {pool.submit(run_job, cmd, workdir, args.threads): workdir for workdir, cmd in jobs}
+            pending = {pool.submit(run_job, cmd, workdir, args.threads, reference or "cleanrl"): workdir
+                       for workdir, cmd, reference in jobs}
             while pending:
                 finished, _ = concurrent.futures.wait(pending, timeout=args.progress_every,
                                                       return_when=concurrent.futures.FIRST_COMPLETED)
