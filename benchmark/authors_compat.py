@@ -71,6 +71,10 @@ def gym_module():
     return gym
 
 
+def numpy_major():
+    return int(numpy.__version__.split(".")[0])
+
+
 TEST_LINE = re.compile(r"evaluate_num \t(\d+), the ep_r is \t(\S+),")
 
 
@@ -105,7 +109,7 @@ def main(argv=None):
     pairs = {their[i].lstrip("-"): their[i + 1] for i in range(len(their) - 1) if re.fullmatch(r"-\w+", their[i])}
     flags.update(pairs)
     env_id, seed = flags.get("env", "Swimmer-v2"), flags.get("seed", "7")  # run_re2.py's own defaults
-    if int(numpy.__version__.split(".")[0]) >= 2:
+    if numpy_major() >= 2:
         parser.error(f"the authors' code needs numpy<2 (this python has {numpy.__version__}): run it from a venv with "
                      "pip install 'numpy<2' gymnasium[mujoco] torch scipy fastrand tensorboard")
 
