@@ -143,6 +143,12 @@ def run_job(cmd, workdir, threads=None, reference="cleanrl"):
     resume = latest_checkpoint(workdir) if ours else None
     if resume:  # an interrupted or lost job: continue it (the checkpoint holds its arguments)
         cmd = cmd + ["--resume", resume]
+    if not ours:  # a reference has no checkpoint: a restarted job starts clean, never beside a partial run
+        import shutil
+
+        for name in os.listdir(workdir):
+            if name != "log.txt" and os.path.isdir(os.path.join(workdir, name)):
+                shutil.rmtree(os.path.join(workdir, name))
     env = dict(os.environ)
     if not ours:  # CleanRL: its package on the path, torch's threads from OMP_NUM_THREADS
         env["PYTHONPATH"] = os.path.dirname(os.path.dirname(os.path.abspath(cmd[1])))

@@ -118,10 +118,14 @@ def test_run_py_runs_the_authors_job_through_the_compat_layer(stand_in_checkout,
     cmd = run.authors_command(sys.executable, str(stand_in_checkout), "Hopper-v4", 2, 50000, ["-pop_size=5"])
     assert cmd[1] == os.path.join(ROOT, "benchmark", "authors_compat.py")
     assert cmd[-4:] == ["--", "-env=Hopper-v4", "-seed=2", "-pop_size=5"]
+    stale = tmp_path / "grid" / "Hopper-v4" / "authors" / "seed2" / "runs" / "Hopper-v4__authors__2__1"
+    stale.mkdir(parents=True)
+    (stale / "events.out.tfevents.1").write_text("a partial run of an interrupted job")
     rc = run.main(["--env-ids", "Hopper-v4", "--seeds", "2", "--variants", "authors", "--total-timesteps", "7",
                    "--authors-python", sys.executable, "--authors-dir", str(stand_in_checkout),
                    "--out", str(tmp_path / "grid")])
     log = open(tmp_path / "grid" / "Hopper-v4" / "authors" / "seed2" / "log.txt").read()
+    assert not stale.exists()  # no checkpoint to resume from: the restarted job never sits beside a partial run
     if authors_compat.numpy_major() >= 2:  # this venv: the job fails with the one line, and is not marked done
         assert rc == 1 and "needs numpy<2" in log
         assert not (tmp_path / "grid" / "Hopper-v4" / "authors" / "seed2" / "done.json").exists()
