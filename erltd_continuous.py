@@ -1,7 +1,11 @@
 # ERL-TD on SAC for gymnasium MuJoCo from proprioceptive state (Chen et al., "ERL-TD: Evolutionary Reinforcement
 # Learning Enhanced with Truncated Variance and Distillation Mutation", AAAI 2024). Read top to bottom: arguments,
-# networks, replay buffer, truncated-variance backup, SAC learner, population and distillation mutation, main loop.
+# networks, replay buffer, truncated-variance backup, SAC learner, population and distillation mutation, rollouts,
+# one generation, the training loop; below the "run machinery" ruler lives what a first reading may skip (argument
+# checks, checkpoints and resume, signals, NaN guard, tracking, logging and progress).
 # "Alg. 1 l.N" points at the paper's Algorithm 1, "eq. (N)" at its equations; README.md lists where we deviate.
+from __future__ import annotations  # lazy: the choices of --backup and --mutation are the tables below
+
 import ctypes
 import glob
 import json
@@ -14,8 +18,8 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import asdict, dataclass
-from typing import Literal, Optional
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Literal, NamedTuple, Optional
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # software rendering for --capture-video on machines without a display
 
@@ -30,6 +34,117 @@ from torch.utils.tensorboard import SummaryWriter
 
 @dataclass
 class Args:
+    # The paper's method, in Algorithm 1's order: environment and budget
+    env_id: str = "Hopper-v4"
+    """the gymnasium environment id (any Box-action env)"""
+    total_timesteps: int = 1_000_000
+    """total environment frames, those of the RL actor and of every population member (evaluation excluded)"""
+    learning_starts: int = 10_000
+    """random frames of the RL actor before any update and before the population starts playing"""
+
+    # Networks (Alg. 1 l.1-4) and replay buffer (l.5)
+    actor_hidden: int = 256
+    """width of the two hidden layers of every actor (RL and population)"""
+    num_q: int = 4
+    """K, the number of critics in the ensemble"""
+    critic_hidden: int = 512
+    """width of the critics' hidden layers (256 is a sensible CPU choice)"""
+    critic_layers: int = 3
+    """number of hidden layers of every critic"""
+    buffer_size: int = 1_000_000
+    """the replay buffer's capacity"""
+
+    # SAC updates with the truncated-variance target (l.12-22)
+    batch_size: int = 256
+    """batch of the updates made during the RL actor's episode, and the 256 of the dynamic batch formula"""
+    gamma: float = 0.99
+    """the discount factor"""
+    tau: float = 0.005
+    """soft-update rate of the target critics and the target actor"""
+    policy_lr: float = 6e-4
+    """learning rate of the actor"""
+    q_lr: float = 6e-4
+    """learning rate of the critics"""
+    alpha_lr: float = 3e-4
+    """learning rate of the entropy temperature"""
+    alpha_init: float = 1.0
+    """initial entropy temperature"""
+    autotune: bool = True
+    """tune the entropy temperature towards the target entropy -|A|"""
+    policy_frequency: int = 2
+    """update the actor and the temperature every this many critic updates"""
+    max_grad_norm: float = 10.0
+    """gradient-norm clip of actor and critics (0: no clipping, as CleanRL)"""
+    backup: Literal[tuple(BACKUPS)] = "tv"
+    """Bellman target: tv (truncated variance), mean (NV), nt (NT: penalty always on), min (clipped double-Q), redq"""
+    spread: Literal["std", "variance"] = "std"
+    """the ensemble spread sigma used in the penalty: std (authors' code) or variance (the paper's text)"""
+    penalty_exponent_hi: float = 0.9
+    """the penalty's exponent where sigma > 1 (the x of the paper's alpha-x-y, Fig. 9)"""
+    penalty_exponent_lo: float = 1.0
+    """the penalty's exponent where sigma <= 1 (the y of the paper's alpha-x-y, Fig. 9)"""
+    truncation_threshold: float = 0.28
+    """theta: the penalty is on while the std of a transition's sigma history exceeds it"""
+    sigma_history_len: int = 15
+    """L: length of every transition's sigma history"""
+    redq_subset: int = 2
+    """critics drawn at random for the min of `--backup redq`"""
+
+    # Population: fitness, selection, distillation mutation (l.23-26) and the updates that pay for it
+    pop_size: int = 5
+    """M, the number of population actors (0: no EA, plain SAC with the critic ensemble)"""
+    num_elites: int = 1
+    """elites kept unchanged every generation"""
+    tournament_size: int = 3
+    """size of the selection tournaments"""
+    episodes_per_member: int = 1
+    """episodes every member plays per generation"""
+    q_fitness_prob: float = 0.8
+    """probability that a generation's fitness adds the mean ensemble Q of the members' (s, a) to their returns"""
+    teacher_elite_prob: float = 0.2
+    """probability that a student's teacher is the elite instead of the RL actor"""
+    distill_steps: int = 10
+    """Adam steps of distillation per student and generation"""
+    distill_batch_size: int = 64
+    """states per distillation step"""
+    distill_lr: float = 1e-4
+    """learning rate of the students' own distillation optimisers"""
+    mutation: Literal[tuple(MUTATIONS)] = "distill"
+    """distill (paper), distill-authors (authors' code), gaussian (Fig. 7(a) baseline), none (distillation only)"""
+    mutation_scale: float = 0.1
+    """mutation noise relative to |gradient| (distill*) or to |weight| (gaussian)"""
+    distill_noise: Literal["independent", "shared"] = "independent"
+    """noise z of teacher and student actions in distillation: independent (authors' code) or one z for both (then a
+    fresh copy of its own teacher has gradient 0 and is not mutated)"""
+    dynamic_batch: bool = True
+    """updates that pay for the population's frames use B = int(batch_size*|D|/capacity) + 32 (primacy-bias remedy)"""
+
+    # Evaluation and diagnostics
+    eval_freq: int = 5000
+    """evaluate the RL actor and the elite every this many frames (0: only at the end)"""
+    eval_episodes: int = 10
+    """deterministic episodes per evaluation, played side by side"""
+    bias_eval_freq: int = 10_000
+    """measure the critics' bias against Monte-Carlo returns every this many frames (0: never)"""
+
+    # SAC-parity and compatibility: CleanRL's choices where the authors' code differs (benchmark/run.py sac-cleanrl)
+    policy_delay_compensation: bool = False
+    """at each delayed actor step, update actor and temperature --policy-frequency times (TD3-style, CleanRL's SAC)"""
+    target_frequency: int = 0
+    """soft-update the target critics and target actor every this many critic updates (0: with each actor step, as
+    the authors' code; CleanRL: 1)"""
+    next_action_actor: Literal["target", "online"] = "target"
+    """the actor that draws a' and log pi(a'|s') in the target: the target actor (authors) or the actor (CleanRL)"""
+    actor_q: Literal["mean", "min"] = "mean"
+    """the actor maximises the mean of the K critics (authors' code) or their min (CleanRL's two critics)"""
+    actor_log_std: Literal["clamp", "tanh"] = "clamp"
+    """log-std head: clamped to [-20, 2] (authors' code) or tanh-squashed into [-5, 2] (CleanRL, SpinUp)"""
+    critic_norm: Literal["layernorm", "none"] = "layernorm"
+    """LayerNorm after every hidden layer of the critics (authors' code) or none (CleanRL)"""
+    critic_activation: Literal["leaky_relu", "relu"] = "leaky_relu"
+    """the critics' hidden activation: leaky ReLU (authors' code) or ReLU (CleanRL)"""
+
+    # Run setup
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """the name of this experiment (part of the run name under `runs/`)"""
     seed: int = 1
@@ -39,12 +154,11 @@ class Args:
     cuda: bool = True
     """if toggled, cuda is used when available"""
     threads: int = 1
-    """torch CPU threads (0: torch's default, one per core). One by default: these networks are small, and beside
-    another job torch's default made runs 13-20x slower (README, Speed); alone, 3x512 critics gain 1.45x from 2"""
+    """torch CPU threads (0: torch's default, one per core); one suits these small networks beside other jobs
+    (README, Speed)"""
     compile: bool = False
-    """compile the update (torch.compile): the critic step and the actor/temperature step at fixed shapes, batches
-    padded up to a multiple of --compile-bucket and masked; on CUDA captured as CUDA graphs (mode reduce-overhead).
-    Off by default: on this project's CPU it costs minutes of compilation for a small gain (README, Speed)"""
+    """compile the critic and actor/temperature steps (torch.compile) at fixed shapes, batches padded to a multiple of
+    --compile-bucket and masked; CUDA graphs on a GPU. Off by default: on a CPU it does not pay (README, Speed)"""
     compile_bucket: int = 32
     """with --compile, batches are padded up to a multiple of this many rows (one compiled shape per multiple)"""
     capture_video: bool = False
@@ -67,184 +181,7 @@ class Args:
     """write the complete training state to `runs/<run>/checkpoint.pt` every this many frames, at the first generation
     boundary past each multiple (0: never; SIGINT/SIGTERM write one anyway)"""
     resume: Optional[str] = None
-    """continue the run of this checkpoint (a checkpoint.pt, or its run folder) in the same folder, with its arguments"""
-
-    # Environment and SAC
-    env_id: str = "Hopper-v4"
-    """the gymnasium environment id (any Box-action env)"""
-    total_timesteps: int = 1_000_000
-    """total environment frames, those of the RL actor and of every population member (evaluation excluded)"""
-    learning_starts: int = 10_000
-    """random frames of the RL actor before any update and before the population starts playing"""
-    buffer_size: int = 1_000_000
-    """the replay buffer's capacity"""
-    gamma: float = 0.99
-    """the discount factor"""
-    tau: float = 0.005
-    """soft-update rate of the target critics and the target actor"""
-    batch_size: int = 256
-    """batch of the updates made during the RL actor's episode, and the 256 of the dynamic batch formula"""
-    dynamic_batch: bool = True
-    """updates that pay for the population's frames use B = int(batch_size*|D|/capacity) + 32 (primacy-bias remedy)"""
-    policy_lr: float = 6e-4
-    """learning rate of the actor"""
-    q_lr: float = 6e-4
-    """learning rate of the critics"""
-    alpha_lr: float = 3e-4
-    """learning rate of the entropy temperature"""
-    alpha_init: float = 1.0
-    """initial entropy temperature"""
-    autotune: bool = True
-    """tune the entropy temperature towards the target entropy -|A|"""
-    policy_frequency: int = 2
-    """update the actor and the temperature every this many critic updates"""
-    policy_delay_compensation: bool = False
-    """at each delayed actor step, update actor and temperature --policy-frequency times (TD3-style, CleanRL's SAC)"""
-    target_frequency: int = 0
-    """soft-update the target critics and target actor every this many critic updates (0: with each actor step, as
-    the authors' code; CleanRL: 1)"""
-    next_action_actor: Literal["target", "online"] = "target"
-    """the actor that draws a' and log pi(a'|s') in the target: the target actor (authors) or the actor (CleanRL)"""
-    actor_q: Literal["mean", "min"] = "mean"
-    """the actor maximises the mean of the K critics (authors' code) or their min (CleanRL's two critics)"""
-    max_grad_norm: float = 10.0
-    """gradient-norm clip of actor and critics (0: no clipping, as CleanRL)"""
-    actor_hidden: int = 256
-    """width of the two hidden layers of every actor (RL and population)"""
-    actor_log_std: Literal["clamp", "tanh"] = "clamp"
-    """log-std head: clamped to [-20, 2] (authors' code) or tanh-squashed into [-5, 2] (CleanRL, SpinUp)"""
-
-    # Critic ensemble and truncated-variance backup
-    num_q: int = 4
-    """K, the number of critics in the ensemble"""
-    critic_hidden: int = 512
-    """width of the critics' hidden layers (256 is a sensible CPU choice)"""
-    critic_layers: int = 3
-    """number of hidden layers of every critic"""
-    critic_norm: Literal["layernorm", "none"] = "layernorm"
-    """LayerNorm after every hidden layer of the critics (authors' code) or none (CleanRL)"""
-    critic_activation: Literal["leaky_relu", "relu"] = "leaky_relu"
-    """the critics' hidden activation: leaky ReLU (authors' code) or ReLU (CleanRL)"""
-    backup: Literal["tv", "mean", "var", "min", "redq"] = "tv"
-    """Bellman target: tv (truncated variance), mean (NV), var (NT, penalty always on), min (clipped double-Q), redq"""
-    spread: Literal["std", "var"] = "std"
-    """the ensemble spread sigma used in the penalty: std (authors' code) or variance (the paper's text)"""
-    alpha_hi: float = 0.9
-    """penalty exponent where sigma > 1 (the x of the paper's alpha-x-y)"""
-    alpha_lo: float = 1.0
-    """penalty exponent where sigma <= 1 (the y of the paper's alpha-x-y)"""
-    var_threshold: float = 0.28
-    """theta: the penalty is on while the std of a transition's sigma history exceeds it"""
-    var_history: int = 15
-    """L: length of every transition's sigma history"""
-    redq_subset: int = 2
-    """critics drawn at random for the min of `--backup redq`"""
-
-    # Population (EA side)
-    pop_size: int = 5
-    """M, the number of population actors (0: no EA, plain SAC with the critic ensemble)"""
-    num_elites: int = 1
-    """elites kept unchanged every generation"""
-    tournament_size: int = 3
-    """size of the selection tournaments"""
-    episodes_per_member: int = 1
-    """episodes every member plays per generation"""
-    q_fitness_prob: float = 0.8
-    """probability that a generation's fitness adds the mean ensemble Q of the members' (s, a) to their returns"""
-    teacher_elite_prob: float = 0.2
-    """probability that a student's teacher is the elite instead of the RL actor"""
-    distill_steps: int = 10
-    """Adam steps of distillation per student and generation"""
-    distill_batch_size: int = 64
-    """states per distillation step"""
-    distill_lr: float = 1e-4
-    """learning rate of the students' own distillation optimisers"""
-    mutation: Literal["distill", "distill-authors", "gaussian", "none"] = "distill"
-    """distill (paper), distill-authors (authors' code), gaussian (Fig. 7(a) baseline), none (distillation only)"""
-    mutation_scale: float = 0.1
-    """mutation noise relative to |gradient| (distill*) or to |weight| (gaussian)"""
-    distill_noise: Literal["independent", "shared"] = "independent"
-    """noise z of teacher and student actions in distillation: independent (authors' code) or one z for both (then a
-    fresh copy of its own teacher has gradient 0 and is not mutated)"""
-
-    # Evaluation and diagnostics
-    eval_freq: int = 5000
-    """evaluate the RL actor and the elite every this many frames (0: only at the end)"""
-    eval_episodes: int = 10
-    """deterministic episodes per evaluation, played side by side"""
-    bias_eval_freq: int = 10_000
-    """measure the critics' bias against Monte-Carlo returns every this many frames (0: never)"""
-
-
-def validate_args(args: Args) -> None:
-    """Impossible settings end the run with one line that says what to do."""
-    if args.track:
-        try:
-            import wandb  # noqa: F401
-        except ImportError:
-            fail("--track needs wandb: pip install wandb (or drop --track)")
-    sizes = dict(total_timesteps=1, buffer_size=1, batch_size=1, num_q=1, critic_hidden=1, critic_layers=1,
-                 actor_hidden=1, var_history=2, episodes_per_member=1, distill_batch_size=1, eval_episodes=1,
-                 policy_frequency=1, target_frequency=0, tournament_size=1, redq_subset=1, num_elites=1, learning_starts=0, pop_size=0,
-                 distill_steps=0, eval_freq=0, bias_eval_freq=0, threads=0, print_freq=0, checkpoint_freq=0)
-    for name, least in sizes.items():
-        if getattr(args, name) < least:
-            fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; it must be at least {least}")
-    for name in ("q_fitness_prob", "teacher_elite_prob"):
-        if not 0.0 <= getattr(args, name) <= 1.0:
-            fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; a probability lies in [0, 1]")
-    if not (0.0 < args.tau <= 1.0 and 0.0 <= args.gamma <= 1.0):
-        fail(f"--tau {args.tau} must lie in (0, 1] and --gamma {args.gamma} in [0, 1]")
-    if args.max_grad_norm < 0:
-        fail(f"--max-grad-norm is {args.max_grad_norm}; use a positive norm, or 0 for no clipping")
-    if args.actor_q == "min" and args.num_q < 2:
-        fail("--actor-q min needs an ensemble: use --num-q 2 or more")
-    if args.num_q < 2 and args.backup != "mean":
-        fail(f"--backup {args.backup} needs an ensemble: use --num-q 2 or more (or --backup mean with one critic)")
-    if args.backup == "redq" and args.redq_subset > args.num_q:
-        fail(f"--backup redq draws --redq-subset {args.redq_subset} of --num-q {args.num_q} critics: raise --num-q")
-    if 0 < args.pop_size <= args.num_elites:
-        fail(f"--pop-size {args.pop_size} with --num-elites {args.num_elites} leaves no student for --mutation "
-             f"{args.mutation}: use --pop-size {args.num_elites + 1} or more, or --pop-size 0 for plain SAC")
-
-
-def fail(message: str) -> None:
-    sys.exit(f"{os.path.basename(sys.argv[0]) or 'erltd'}: error: {message}")
-
-
-def keep_freed_memory_in_the_heap() -> None:
-    """glibc hands freed blocks over 128 KB back to the OS and page-faults them in again at the next allocation; the
-    critics' [K, batch, hidden] activations pay that on every update. Raising the thresholds took a K = 4,
-    batch-256 CPU update from 12.3 to 8.9 ms here (README, Speed). No-op where the C library is not glibc."""
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        libc.mallopt(-3, 256 << 20)  # M_MMAP_THRESHOLD
-        libc.mallopt(-1, 512 << 20)  # M_TRIM_THRESHOLD
-    except (OSError, AttributeError):
-        pass
-
-
-def make_env(env_id: str, seed: int, video_dir: Optional[str] = None) -> gym.Env:
-    try:
-        env = gym.make(env_id, render_mode="rgb_array" if video_dir else None)
-    except gym.error.Error as error:
-        fail(f"cannot make --env-id {env_id} ({error}); try e.g. Hopper-v4, Walker2d-v5, HalfCheetah-v4, Ant-v4")
-    except ImportError as error:
-        fail(f"--env-id {env_id} needs a missing package ({error}); pip install -r requirements.txt")
-    if not isinstance(env.action_space, gym.spaces.Box):
-        fail(f"--env-id {env_id} has a {type(env.action_space).__name__} action space; ERL-TD on SAC needs "
-             f"continuous (Box) actions")
-    if not isinstance(env.observation_space, gym.spaces.Box) or len(env.observation_space.shape) != 1:
-        fail(f"--env-id {env_id} does not give flat vector observations; this script is for state inputs")
-    env.reset(seed=seed)
-    env.action_space.seed(seed)
-    if video_dir:
-        try:
-            env = gym.wrappers.RecordVideo(env, video_dir, episode_trigger=lambda episode: True, name_prefix="eval",
-                                           disable_logger=True)
-        except gym.error.DependencyNotInstalled as error:
-            fail(f"--capture-video needs moviepy ({error}); pip install moviepy")
-    return env
+    """continue the run of this checkpoint (a checkpoint.pt or its run folder) in the same folder, with its arguments"""
 
 
 # ---------------------------------------------------------------- networks
@@ -416,33 +353,51 @@ def ensemble_spread(q_next: torch.Tensor, spread: str = "std") -> torch.Tensor:
     """sigma = std_k (authors' code) or var_k (paper's "Q_var") of the K target values [K, batch]."""
     if q_next.shape[0] < 2:
         return torch.zeros_like(q_next[0])
-    return q_next.var(0) if spread == "var" else q_next.std(0)
+    return q_next.var(0) if spread == "variance" else q_next.std(0)
 
 
-def overestimation_penalty(sigma: torch.Tensor, alpha_hi: float = 0.9, alpha_lo: float = 1.0) -> torch.Tensor:
-    """Q_over before truncation, eq. (4): sigma^alpha_hi where sigma > 1, sigma^alpha_lo elsewhere (Fig. 9)."""
-    return torch.where(sigma > 1, sigma.pow(alpha_hi), sigma.pow(alpha_lo))
+def overestimation_penalty(sigma: torch.Tensor, exponent_hi: float = 0.9, exponent_lo: float = 1.0) -> torch.Tensor:
+    """Q_over before truncation, eq. (4): sigma^exponent_hi where sigma > 1, sigma^exponent_lo elsewhere (Fig. 9)."""
+    return torch.where(sigma > 1, sigma.pow(exponent_hi), sigma.pow(exponent_lo))
 
 
-def truncated_variance_penalty(sigma, history_std, var_threshold=0.28, alpha_hi=0.9, alpha_lo=1.0):
+def truncated_variance_penalty(sigma, history_std, threshold=0.28, exponent_hi=0.9, exponent_lo=1.0):
     """Eq. (4): the penalty is on while sigma is still moving (std of its history above theta), off once stable."""
-    penalty = overestimation_penalty(sigma, alpha_hi, alpha_lo)
-    return torch.where(history_std > var_threshold, penalty, torch.zeros_like(penalty))
+    penalty = overestimation_penalty(sigma, exponent_hi, exponent_lo)
+    return torch.where(history_std > threshold, penalty, torch.zeros_like(penalty))
 
 
-def next_state_value(q_next, sigma, history_std, backup="tv", var_threshold=0.28, alpha_hi=0.9, alpha_lo=1.0,
-                     redq_critics=None):
-    """V(s') before the entropy bonus, eq. (3), for every --backup mode; returns (value, penalty subtracted)."""
-    if backup in ("min", "redq"):  # clipped double-Q over the ensemble, or over a random subset (REDQ)
-        q = q_next if redq_critics is None else q_next[redq_critics]
-        return q.min(0).values, torch.zeros_like(sigma)
-    if backup == "mean":  # NV ablation
-        penalty = torch.zeros_like(sigma)
-    elif backup == "var":  # NT ablation: the penalty without truncation
-        penalty = overestimation_penalty(sigma, alpha_hi, alpha_lo)
-    else:
-        penalty = truncated_variance_penalty(sigma, history_std, var_threshold, alpha_hi, alpha_lo)
+def tv_backup(q_next, sigma, history_std, args, subset):
+    """TV, the paper's backup, eq. (3)-(4): the ensemble mean less the truncated penalty."""
+    penalty = truncated_variance_penalty(sigma, history_std, args.truncation_threshold, args.penalty_exponent_hi,
+                                         args.penalty_exponent_lo)
     return q_next.mean(0) - penalty, penalty
+
+
+def mean_backup(q_next, sigma, history_std, args, subset):
+    """NV ablation (Fig. 7(b)): the ensemble mean, never a penalty."""
+    return q_next.mean(0), torch.zeros_like(sigma)
+
+
+def nt_backup(q_next, sigma, history_std, args, subset):
+    """NT ablation (Fig. 7(b)): the penalty without truncation, always on."""
+    penalty = overestimation_penalty(sigma, args.penalty_exponent_hi, args.penalty_exponent_lo)
+    return q_next.mean(0) - penalty, penalty
+
+
+def min_backup(q_next, sigma, history_std, args, subset):
+    """Clipped double-Q over the ensemble, as SAC and TD3 (Fig. 8)."""
+    return q_next.min(0).values, torch.zeros_like(sigma)
+
+
+def redq_backup(q_next, sigma, history_std, args, subset):
+    """REDQ (Fig. 8): the min over `subset`, critics drawn at random for every update."""
+    return q_next[subset].min(0).values, torch.zeros_like(sigma)
+
+
+# --backup: V(s') before the entropy bonus, eq. (3), and the penalty it subtracted. One signature:
+# (target values q_next [K, batch], their spread sigma, sigma's history std, args, the drawn critics or None).
+BACKUPS = {"tv": tv_backup, "mean": mean_backup, "nt": nt_backup, "min": min_backup, "redq": redq_backup}
 
 
 def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -560,8 +515,7 @@ class EnsembleSAC:
             q_next, next_log_prob = self.target_values(next_obs, next_noise)
             sigma = ensemble_spread(q_next, args.spread)
             history_std = self.buffer.push_sigma(idx, sigma)
-            value_next, penalty = next_state_value(q_next, sigma, history_std, args.backup, args.var_threshold,
-                                                   args.alpha_hi, args.alpha_lo, redq)
+            value_next, penalty = BACKUPS[args.backup](q_next, sigma, history_std, args, redq)
             target = bellman_target(rewards, terminated, args.gamma, value_next, next_log_prob, alpha)
         critic_loss, q_mean = self.critic_loss(obs, actions, target, mask)
         self.critic_optimizer.zero_grad(set_to_none=True)
@@ -571,7 +525,7 @@ class EnsembleSAC:
         self.critic_optimizer.step()
         return {"losses/qf_loss": critic_loss.detach(), "losses/qf_values": q_mean,
                 "q/sigma_mean": masked_mean(sigma, mask), "q/penalty_mean": masked_mean(penalty, mask),
-                "q/truncation_fraction": masked_mean((history_std > args.var_threshold).float(), mask),
+                "q/truncation_fraction": masked_mean((history_std > args.truncation_threshold).float(), mask),
                 "q/sigma_history_std": masked_mean(history_std, mask)}
 
     def eager_actor_and_alpha_step(self, obs, mask, noise) -> dict:
@@ -701,26 +655,48 @@ def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor:
     return losses[0], losses[-1]
 
 
+def distill_delta(w, g, scale):
+    """The paper's text: W += sign(g) |eps|, eps ~ N(0, (scale |g|)^2), g the distillation's gradient."""
+    eps = torch.randn_like(g) * scale * g.abs()
+    return torch.sign(g) * eps.abs()
+
+
+def distill_authors_delta(w, g, scale):
+    """The authors' code: W += g + |eps|, eps ~ N(0, (scale |g|)^2)."""
+    eps = torch.randn_like(g) * scale * g.abs()
+    return g + eps.abs()
+
+
+def gaussian_delta(w, g, scale):
+    """Fig. 7(a)'s baseline: W += eps, eps ~ N(0, (scale |W|)^2); no distillation."""
+    return torch.randn_like(w) * scale * w.abs()
+
+
+class Mutation(NamedTuple):
+    delta: Optional[Callable]  # (students' weights, their gradients or None, scale) -> the change; None: no change
+    distills: bool  # distillation runs first, and leaves its gradient g in .grad
+    log_std_only: bool = False  # the log-std head's weight only (else every weight matrix)
+
+
+# --mutation: how the students (every member but the elites) are mutated after distillation (paper, "Distillation
+# Mutation"); a new operator is one delta function and one entry here.
+MUTATIONS = {"distill": Mutation(distill_delta, distills=True),
+             "distill-authors": Mutation(distill_authors_delta, distills=True, log_std_only=True),
+             "gaussian": Mutation(gaussian_delta, distills=False),
+             "none": Mutation(None, distills=True)}  # distillation only
+
+
 @torch.no_grad()
 def mutate(population: Actor, students, mutation: str, scale: float) -> torch.Tensor:
-    """Mutation of the students (never the elite); returns the L2 size of each student's change.
-    distill:         W += sign(g) |eps|, eps ~ N(0, (scale |g|)^2), every weight matrix (paper's text)
-    distill-authors: W += g + |eps|,     eps ~ N(0, (scale |g|)^2), log-std head's weight only (authors' code)
-    gaussian:        W += eps,           eps ~ N(0, (scale |W|)^2), every weight matrix (Fig. 7(a) baseline)
-    none:            no change (distillation only)
-    g is the gradient that `distill` left in .grad."""
+    """Mutation of the students (never the elite) by MUTATIONS[mutation]; returns the L2 size of each one's change."""
+    operator = MUTATIONS[mutation]
     students = torch.as_tensor(students, device=population.fc1.weight.device)
     size = torch.zeros(len(students), device=students.device)
-    if mutation == "none":
+    if operator.delta is None:
         return size
-    weights = [population.log_std_head.weight] if mutation == "distill-authors" else population.weight_matrices()
+    weights = [population.log_std_head.weight] if operator.log_std_only else population.weight_matrices()
     for w in weights:
-        if mutation == "gaussian":
-            delta = torch.randn_like(w[students]) * scale * w[students].abs()
-        else:
-            g = w.grad[students]
-            eps = torch.randn_like(g) * scale * g.abs()
-            delta = g + eps.abs() if mutation == "distill-authors" else torch.sign(g) * eps.abs()
+        delta = operator.delta(w[students], w.grad[students] if operator.distills else None, scale)
         w[students] += delta
         size += delta.pow(2).sum((1, 2))
     return size.sqrt()
@@ -826,7 +802,252 @@ def q_bias(actor: Actor, critic: EnsembleCritic, env, gamma: float, device, gene
     return bias, bias / max(abs(float(np.mean(returns[:horizon]))), 1e-6)
 
 
-# ---------------------------------------------------------------- checkpoints: models, training state, resume
+# ---------------------------------------------------------------- one generation of the population
+@dataclass
+class Generation:
+    """What one generation did, for logging and for the tests of its wiring."""
+    frames: int
+    returns: list
+    fitness: np.ndarray
+    q_fitness: bool
+    elites: list
+    survivors: list
+    replaced: list
+    sources: list
+    students: list
+    teacher_is_elite: np.ndarray
+    distill_loss_first: Optional[torch.Tensor]
+    distill_loss_last: Optional[torch.Tensor]
+    mutation_size: torch.Tensor
+
+
+def run_generation(args: Args, population: Actor, sac: EnsembleSAC, buffer: ReplayBuffer,
+                   distill_optimizer: PerMemberAdam, pop_envs, rng: np.random.Generator, frame_budget: int,
+                   device) -> Generation:
+    """Steps (a)-(d) of one generation; the caller counts its frames and pays them in SAC updates (step (f))."""
+    # (a) every member plays its episodes with sampled actions; their frames go into the shared buffer (l.7-11)
+    member_policy = actor_policy(population, device, deterministic=False, one_member_per_env=True)
+    returns, frames, rows = play_episodes(pop_envs, member_policy, args.episodes_per_member, frame_budget, buffer)
+    # (b) fitness: mean return, plus (with probability q_fitness_prob) the mean ensemble Q of the member's (s, a),
+    # the paper's "both evaluation methods simultaneously" (Alg. 1 l.23)
+    fitness = np.array([np.mean(r) for r in returns])
+    q_fitness = bool(rng.random() < args.q_fitness_prob)
+    if q_fitness:
+        with torch.no_grad():
+            for member, member_rows in enumerate(rows):
+                if member_rows:
+                    idx = torch.stack(member_rows)
+                    fitness[member] += float(sac.critic(buffer.obs[idx], buffer.actions[idx]).mean())
+    # (c) rank, keep the elites, tournament selection, refill with copies of elite and RL actor (l.24-25)
+    elites, survivors, replaced = select_next_generation(fitness, args.num_elites, args.tournament_size, rng)
+    sources = refill_population(population, sac.actor, elites, replaced, distill_optimizer)
+    # (d) distillation mutation of every member except the elites (l.26): teacher = elite w.p. teacher_elite_prob
+    students = survivors + replaced
+    teacher_is_elite = rng.random(len(students)) < args.teacher_elite_prob
+    first_loss = last_loss = None
+    if MUTATIONS[args.mutation].distills:
+        first_loss, last_loss = distill(population, students, teacher_is_elite, elites[0], sac.actor, buffer,
+                                        distill_optimizer, args.distill_steps, args.distill_batch_size,
+                                        args.distill_noise)
+    mutation_size = mutate(population, students, args.mutation, args.mutation_scale)
+    return Generation(frames, returns, fitness, q_fitness, elites, survivors, replaced, sources, students,
+                      teacher_is_elite, first_loss, last_loss, mutation_size)
+
+
+# ---------------------------------------------------------------- the training loop (Alg. 1)
+@dataclass
+class LoopState:
+    """What the loop carries from one generation to the next; a checkpoint saves and restores it whole."""
+    frames: int = 0  # environment frames of every actor, the budget's unit (evaluation excluded)
+    rl_frames: int = 0
+    population_frames: int = 0
+    generation: int = 0
+    elite: Optional[int] = None  # the index of the last generation's elite in the population
+    owed_updates: int = 0  # step (f): the updates the last generation's population frames still pay for
+    owed_batch: int = 0
+    next_eval: float = math.inf  # frame marks of the schedules (inf: never)
+    next_bias: float = math.inf
+    next_print: float = math.inf
+    next_checkpoint: float = math.inf
+    checkpoint_frame: Optional[int] = None
+    eval_history: list = field(default_factory=list)
+    last_eval: float = math.nan
+
+
+def pay_owed_updates(sac: EnsembleSAC, state: LoopState, stop: "StopRequest") -> None:
+    """Step (f): as many SAC updates as the population played frames, with the dynamic batch size (Alg. 1 l.12-22)."""
+    while state.owed_updates and stop.signum is None:
+        sac.update(state.owed_batch)
+        state.owed_updates -= 1
+
+
+def main(args: Args) -> dict:
+    args, run = start_run(args)  # argument checks, --resume, the run folder, seeds, threads (below the ruler)
+    if run is None:
+        return evaluate_checkpoint(args)
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    rng = np.random.default_rng(args.seed)  # the EA's and the random phase's draws
+    env = make_env(args.env_id, args.seed)
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    low, high = env.action_space.low, env.action_space.high
+    pop_envs = [make_env(args.env_id, args.seed + 1 + i) for i in range(args.pop_size)]
+    eval_envs = [make_env(args.env_id, args.seed + 10_000 + j, run.video_dir if j == 0 else None)
+                 for j in range(args.eval_episodes)]
+
+    buffer = ReplayBuffer(args.buffer_size, obs_dim, act_dim, args.sigma_history_len, device)  # Alg. 1 l.5
+    sac = EnsembleSAC(obs_dim, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
+    population, distill_optimizer = None, None
+    if args.pop_size:  # Alg. 1 l.4
+        population = Actor(args.pop_size, obs_dim, act_dim, args.actor_hidden, low, high, args.actor_log_std)
+        population.to(device)
+        distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
+    rl_policy = actor_policy(sac.actor, device, deterministic=False)
+    state = LoopState(next_eval=args.eval_freq or math.inf, next_bias=args.bias_eval_freq or math.inf,
+                      next_print=args.print_freq or math.inf, next_checkpoint=args.checkpoint_freq or math.inf)
+    machinery = RunMachinery(args, run, state, sac, buffer, population, distill_optimizer, rng, env, pop_envs,
+                             eval_envs, device)  # a --resume restores every piece of the training state here
+
+    pay_owed_updates(sac, state, machinery.stop)  # a run resumed after a signal first pays what it still owed
+    while machinery.generation_boundary():  # log, checkpoint when due, stop on a signal; False at the budget's end
+        # ---- (a)-(d) one generation of the population, once the random phase is over
+        gen = None
+        if population is not None and state.frames >= args.learning_starts:
+            gen = run_generation(args, population, sac, buffer, distill_optimizer, pop_envs, rng,
+                                 args.total_timesteps - state.frames, device)
+            state.elite, state.generation = gen.elites[0], state.generation + 1
+            state.frames, state.population_frames = state.frames + gen.frames, state.population_frames + gen.frames
+            machinery.log_generation(gen)
+            machinery.evaluate_and_report()
+
+        # ---- (e) the RL actor plays one episode, one SAC update (batch `batch_size`) per frame (Alg. 1 l.7-22)
+        obs = env.reset()[0].astype(np.float32)
+        episode_return, episode_length, done = 0.0, 0, False
+        while not done and state.frames < args.total_timesteps and machinery.stop.signum is None:
+            if state.frames < args.learning_starts:  # uniform random actions before learning starts
+                action = rng.uniform(low, high, size=(1, act_dim)).astype(np.float32)[0]
+            else:
+                action = machinery.finite(rl_policy(obs[None])[0])
+            next_obs, reward, terminated, truncated, _ = env.step(action)
+            next_obs = next_obs.astype(np.float32)
+            buffer.add(obs[None], next_obs[None], action[None], [reward], [terminated])  # truncated is not terminal
+            state.frames, state.rl_frames = state.frames + 1, state.rl_frames + 1
+            episode_return, episode_length = episode_return + float(reward), episode_length + 1
+            machinery.evaluate_and_report()
+            if state.frames >= args.learning_starts:
+                sac.update(args.batch_size)
+            obs, done = next_obs, terminated or truncated
+        if episode_length and done:
+            machinery.log_episode(episode_return, episode_length)
+
+        # ---- (f) the updates that pay for the population's frames, with the dynamic batch size
+        state.owed_updates = gen.frames if gen else 0
+        state.owed_batch = dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch \
+            else args.batch_size
+        pay_owed_updates(sac, state, machinery.stop)
+    return machinery.finish()
+
+
+# ---------------------------------------------------------------- run machinery
+
+def validate_args(args: Args) -> None:
+    """Impossible settings end the run with one line that says what to do."""
+    if args.track:
+        try:
+            import wandb  # noqa: F401
+        except ImportError:
+            fail("--track needs wandb: pip install wandb (or drop --track)")
+    sizes = dict(total_timesteps=1, buffer_size=1, batch_size=1, num_q=1, critic_hidden=1, critic_layers=1,
+                 actor_hidden=1, sigma_history_len=2, episodes_per_member=1, distill_batch_size=1, eval_episodes=1,
+                 policy_frequency=1, target_frequency=0, tournament_size=1, redq_subset=1, num_elites=1, learning_starts=0, pop_size=0,
+                 distill_steps=0, eval_freq=0, bias_eval_freq=0, threads=0, print_freq=0, checkpoint_freq=0)
+    for name, least in sizes.items():
+        if getattr(args, name) < least:
+            fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; it must be at least {least}")
+    for name in ("q_fitness_prob", "teacher_elite_prob"):
+        if not 0.0 <= getattr(args, name) <= 1.0:
+            fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; a probability lies in [0, 1]")
+    if not (0.0 < args.tau <= 1.0 and 0.0 <= args.gamma <= 1.0):
+        fail(f"--tau {args.tau} must lie in (0, 1] and --gamma {args.gamma} in [0, 1]")
+    if args.max_grad_norm < 0:
+        fail(f"--max-grad-norm is {args.max_grad_norm}; use a positive norm, or 0 for no clipping")
+    if args.actor_q == "min" and args.num_q < 2:
+        fail("--actor-q min needs an ensemble: use --num-q 2 or more")
+    if args.num_q < 2 and args.backup != "mean":
+        fail(f"--backup {args.backup} needs an ensemble: use --num-q 2 or more (or --backup mean with one critic)")
+    if args.backup == "redq" and args.redq_subset > args.num_q:
+        fail(f"--backup redq draws --redq-subset {args.redq_subset} of --num-q {args.num_q} critics: raise --num-q")
+    if 0 < args.pop_size <= args.num_elites:
+        fail(f"--pop-size {args.pop_size} with --num-elites {args.num_elites} leaves no student for --mutation "
+             f"{args.mutation}: use --pop-size {args.num_elites + 1} or more, or --pop-size 0 for plain SAC")
+
+
+# Flags renamed so that a name says one thing (alpha is the temperature alone; "var" was a backup, a spread and a
+# threshold): an old spelling is a one-line error that names the new one; old checkpoints resume under the new names.
+RENAMED_FLAGS = {"--alpha-hi": "--penalty-exponent-hi", "--alpha-lo": "--penalty-exponent-lo",
+                 "--var-threshold": "--truncation-threshold", "--var-history": "--sigma-history-len"}
+RENAMED_VALUES = {("--backup", "var"): "nt", ("--spread", "var"): "variance"}
+
+
+def refuse_renamed_flags(argv: list) -> list:
+    for i, arg in enumerate(argv):
+        flag, _, value = arg.partition("=")
+        if flag in RENAMED_FLAGS:
+            fail(f"{flag} is now {RENAMED_FLAGS[flag]}")
+        value = value or (argv[i + 1] if i + 1 < len(argv) else "")
+        if (flag, value) in RENAMED_VALUES:
+            fail(f"{flag} {value} is now {flag} {RENAMED_VALUES[flag, value]}")
+    return argv
+
+
+def renamed_args(saved: dict) -> dict:
+    """A checkpoint's arguments under today's names."""
+    out = {RENAMED_FLAGS.get("--" + k.replace("_", "-"), "--" + k)[2:].replace("-", "_"): v for k, v in saved.items()}
+    for (flag, old), new in RENAMED_VALUES.items():
+        if out.get(flag[2:]) == old:
+            out[flag[2:]] = new
+    return out
+
+
+def fail(message: str) -> None:
+    sys.exit(f"{os.path.basename(sys.argv[0]) or 'erltd'}: error: {message}")
+
+
+def keep_freed_memory_in_the_heap() -> None:
+    """glibc hands freed blocks over 128 KB back to the OS and page-faults them in again at the next allocation; the
+    critics' [K, batch, hidden] activations pay that on every update. Raising the thresholds took a K = 4,
+    batch-256 CPU update from 12.3 to 8.9 ms here (README, Speed). No-op where the C library is not glibc."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-3, 256 << 20)  # M_MMAP_THRESHOLD
+        libc.mallopt(-1, 512 << 20)  # M_TRIM_THRESHOLD
+    except (OSError, AttributeError):
+        pass
+
+
+def make_env(env_id: str, seed: int, video_dir: Optional[str] = None) -> gym.Env:
+    try:
+        env = gym.make(env_id, render_mode="rgb_array" if video_dir else None)
+    except gym.error.Error as error:
+        fail(f"cannot make --env-id {env_id} ({error}); try e.g. Hopper-v4, Walker2d-v5, HalfCheetah-v4, Ant-v4")
+    except ImportError as error:
+        fail(f"--env-id {env_id} needs a missing package ({error}); pip install -r requirements.txt")
+    if not isinstance(env.action_space, gym.spaces.Box):
+        fail(f"--env-id {env_id} has a {type(env.action_space).__name__} action space; ERL-TD on SAC needs "
+             f"continuous (Box) actions")
+    if not isinstance(env.observation_space, gym.spaces.Box) or len(env.observation_space.shape) != 1:
+        fail(f"--env-id {env_id} does not give flat vector observations; this script is for state inputs")
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    if video_dir:
+        try:
+            env = gym.wrappers.RecordVideo(env, video_dir, episode_trigger=lambda episode: True, name_prefix="eval",
+                                           disable_logger=True)
+        except gym.error.DependencyNotInstalled as error:
+            fail(f"--capture-video needs moviepy ({error}); pip install moviepy")
+    return env
+
+
+# ---- checkpoints: models, training state, resume
 SCRIPT = "erltd_continuous.py"
 RESUME_SAFE_FLAGS = ("total_timesteps", "threads", "print_freq", "checkpoint_freq", "save_model", "track",
                      "wandb_project_name", "wandb_entity")
@@ -878,10 +1099,6 @@ def model_state(sac: EnsembleSAC, population: Optional[Actor], elite, obs_dim, a
             "population": None if population is None else population.state_dict()}
 
 
-def save_checkpoint(path, sac: EnsembleSAC, population: Optional[Actor], elite, obs_dim, act_dim, args: Args):
-    write_checkpoint(path, model_state(sac, population, elite, obs_dim, act_dim, args))
-
-
 def random_states(rng: np.random.Generator, bias_generator: torch.Generator, envs) -> dict:
     """Every random state a run draws from: python, numpy (global and the EA's Generator), torch CPU and CUDA, the
     Q-bias generator, and each environment's np_random and action space."""
@@ -911,9 +1128,9 @@ def resumed_args(given: Args) -> tuple:
     other flag given with a value that differs from the run's is an error. Returns (args, checkpoint, its path)."""
     path = os.path.join(given.resume, "checkpoint.pt") if os.path.isdir(given.resume) else given.resume
     ckpt = read_checkpoint(path, "--resume")
-    if "counters" not in ckpt:
+    if "loop" not in ckpt and "counters" not in ckpt:
         fail(f"--resume {path} is a --save-model file (weights only); resume from a run's checkpoint.pt")
-    defaults, saved = asdict(Args()), {**asdict(Args()), **ckpt["args"]}
+    defaults, saved = asdict(Args()), {**asdict(Args()), **renamed_args(ckpt["args"])}
     for name, value in asdict(given).items():
         if name not in RESUME_SAFE_FLAGS + ("resume", "exp_name") and value != defaults[name] and value != saved[name]:
             fail(f"--resume: --{name.replace('_', '-')} {value} differs from the run's {saved[name]}; when resuming "
@@ -986,58 +1203,6 @@ def evaluate_checkpoint(args: Args) -> dict:
     return result
 
 
-# ---------------------------------------------------------------- one generation of the population
-@dataclass
-class Generation:
-    """What one generation did, for logging and for the tests of its wiring."""
-    frames: int
-    returns: list
-    fitness: np.ndarray
-    q_fitness: bool
-    elites: list
-    survivors: list
-    replaced: list
-    sources: list
-    students: list
-    teacher_is_elite: np.ndarray
-    distill_loss_first: Optional[torch.Tensor]
-    distill_loss_last: Optional[torch.Tensor]
-    mutation_size: torch.Tensor
-
-
-def run_generation(args: Args, population: Actor, sac: EnsembleSAC, buffer: ReplayBuffer,
-                   distill_optimizer: PerMemberAdam, pop_envs, rng: np.random.Generator, frame_budget: int,
-                   device) -> Generation:
-    """Steps (a)-(d) of one generation; the caller counts its frames and pays them in SAC updates (step (f))."""
-    # (a) every member plays its episodes with sampled actions; their frames go into the shared buffer (l.7-11)
-    member_policy = actor_policy(population, device, deterministic=False, one_member_per_env=True)
-    returns, frames, rows = play_episodes(pop_envs, member_policy, args.episodes_per_member, frame_budget, buffer)
-    # (b) fitness: mean return, plus (with probability q_fitness_prob) the mean ensemble Q of the member's (s, a),
-    # the paper's "both evaluation methods simultaneously" (Alg. 1 l.23)
-    fitness = np.array([np.mean(r) for r in returns])
-    q_fitness = bool(rng.random() < args.q_fitness_prob)
-    if q_fitness:
-        with torch.no_grad():
-            for member, member_rows in enumerate(rows):
-                if member_rows:
-                    idx = torch.stack(member_rows)
-                    fitness[member] += float(sac.critic(buffer.obs[idx], buffer.actions[idx]).mean())
-    # (c) rank, keep the elites, tournament selection, refill with copies of elite and RL actor (l.24-25)
-    elites, survivors, replaced = select_next_generation(fitness, args.num_elites, args.tournament_size, rng)
-    sources = refill_population(population, sac.actor, elites, replaced, distill_optimizer)
-    # (d) distillation mutation of every member except the elites (l.26): teacher = elite w.p. teacher_elite_prob
-    students = survivors + replaced
-    teacher_is_elite = rng.random(len(students)) < args.teacher_elite_prob
-    first_loss = last_loss = None
-    if args.mutation != "gaussian":
-        first_loss, last_loss = distill(population, students, teacher_is_elite, elites[0], sac.actor, buffer,
-                                        distill_optimizer, args.distill_steps, args.distill_batch_size,
-                                        args.distill_noise)
-    mutation_size = mutate(population, students, args.mutation, args.mutation_scale)
-    return Generation(frames, returns, fitness, q_fitness, elites, survivors, replaced, sources, students,
-                      teacher_is_elite, first_loss, last_loss, mutation_size)
-
-
 def log_generation(writer: SummaryWriter, gen: Generation, generation: int, global_step: int) -> dict:
     scalars = {"ea/fitness_max": gen.fitness.max(), "ea/fitness_mean": gen.fitness.mean(),
                "ea/return_max": max(np.mean(r) for r in gen.returns), "ea/q_fitness": gen.q_fitness,
@@ -1100,15 +1265,22 @@ def unique_run_name(log_dir: str, base: str) -> str:
     fail(f"cannot find a free run name {base}-N under --log-dir {log_dir}")
 
 
-# ---------------------------------------------------------------- training loop
-COUNTERS = ("global_step", "rl_frames", "pop_frames_total", "generation", "elite", "owed_updates", "owed_batch",
-            "next_eval", "next_bias", "next_print", "next_checkpoint", "checkpoint_step", "eval_history", "last_eval")
+@dataclass
+class Run:
+    """Where a run lives: its name and folder, its checkpoint's path, and the checkpoint it resumes (or None)."""
+    name: str
+    dir: str
+    checkpoint_path: str
+    ckpt: Optional[dict]
+    video_dir: Optional[str]
 
 
-def main(args: Args) -> dict:
+def start_run(args: Args):
+    """Argument checks, --resume (the checkpoint's arguments and run folder) or a new run's own folder, seeds,
+    determinism and threads. Returns (args, Run), or (args, None) for --evaluate-checkpoint."""
     validate_args(args)
     if args.evaluate_checkpoint:
-        return evaluate_checkpoint(args)
+        return args, None
     ckpt = None
     if args.resume:  # the checkpoint's arguments and run folder
         args, ckpt, checkpoint_path = resumed_args(args)
@@ -1129,190 +1301,181 @@ def main(args: Args) -> dict:
     if args.threads:
         torch.set_num_threads(args.threads)
     keep_freed_memory_in_the_heap()
-    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-    rng = np.random.default_rng(args.seed)  # the EA's and the random phase's draws
-    bias_generator = torch.Generator(device=device).manual_seed(args.seed + 20_000)  # diagnostics: not training's
+    return args, Run(run_name, run_dir, checkpoint_path, ckpt, f"videos/{run_name}" if args.capture_video else None)
 
-    env = make_env(args.env_id, args.seed)
-    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
-    low, high = env.action_space.low, env.action_space.high
-    pop_envs = [make_env(args.env_id, args.seed + 1 + i) for i in range(args.pop_size)]
-    video_dir = f"videos/{run_name}" if args.capture_video else None
-    eval_envs = [make_env(args.env_id, args.seed + 10_000 + j, video_dir if j == 0 else None)
-                 for j in range(args.eval_episodes)]
-    bias_env = make_env(args.env_id, args.seed + 20_000) if args.bias_eval_freq else None
 
-    buffer = ReplayBuffer(args.buffer_size, obs_dim, act_dim, args.var_history, device)  # Alg. 1 l.5
-    sac = EnsembleSAC(obs_dim, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
-    population, distill_optimizer, elite = None, None, None
-    if args.pop_size:  # Alg. 1 l.4
-        population = Actor(args.pop_size, obs_dim, act_dim, args.actor_hidden, low, high, args.actor_log_std)
-        population.to(device)
-        distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
-    rl_policy = actor_policy(sac.actor, device, deterministic=False)
-    all_envs = [env, *pop_envs, *eval_envs] + ([bias_env] if bias_env else [])
+def progress_line(frames: int, total: int, last_eval: float, learning_mark, boundary_mark) -> str:
+    """The progress line. Its rate and ETA count the learning phase from its first generation boundary to the last
+    one, (frames, seconds) marks: the population's frames are played fast and paid for by the updates after the
+    generation, so a rate taken inside a generation swings with where in it the line lands."""
+    if learning_mark is None:
+        rate, eta = "random phase", "after the random phase"
+    elif boundary_mark[0] <= learning_mark[0]:
+        rate, eta = "learning", "after the first learning generation"
+    else:
+        per_second = (boundary_mark[0] - learning_mark[0]) / max(boundary_mark[1] - learning_mark[1], 1e-9)
+        seconds = (total - frames) / per_second
+        rate = f"{per_second:.0f} frames/s"
+        eta = f"{int(seconds // 3600)}h{int(seconds % 3600 // 60):02d}m{int(seconds % 60):02d}s"
+    return f"frames {frames}/{total} | {rate} | last eval {last_eval:.1f} | ETA {eta}"
 
-    global_step, rl_frames, pop_frames_total, generation, elite, owed_updates, owed_batch = 0, 0, 0, 0, None, 0, 0
-    next_eval, next_bias, next_print = args.eval_freq or math.inf, args.bias_eval_freq or math.inf, args.print_freq or math.inf
-    next_checkpoint, checkpoint_step, eval_history, last_eval = args.checkpoint_freq or math.inf, None, [], math.nan
-    if ckpt is not None:  # --resume: every piece of the training state as it was at the checkpoint
-        sac.load_state_dict(ckpt["sac"])
-        buffer.load_state_dict(ckpt["buffer"])
-        if population is not None:
-            population.load_state_dict(ckpt["population"])
-            distill_optimizer.load_state_dict(ckpt["distill_optimizer"])
-        set_random_states(ckpt["random_states"], rng, bias_generator, all_envs)
-        (global_step, rl_frames, pop_frames_total, generation, elite, owed_updates, owed_batch, next_eval, next_bias,
-         next_print, next_checkpoint, checkpoint_step, eval_history, last_eval) = (ckpt["counters"][k] for k in COUNTERS)
-        print(f"resumed {run_name} at frame {global_step}", flush=True)
-    os.makedirs(run_dir, exist_ok=True)
-    tracking = start_tracking(args, run_name, run_dir)
-    writer = SummaryWriter(run_dir, purge_step=global_step if ckpt is not None else None)  # no duplicate steps
-    if ckpt is None:
-        writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
-    start_time, start_step = time.time(), global_step  # frames/s of this process's frames (a resumed run's too)
-    learning_start_time, learning_start_step, last_print = None, None, (global_step, time.time())
 
-    def evaluate_and_report(final: bool = False) -> None:
-        """Evaluation, Q bias and the progress line, whichever is due at `global_step` (all of them at the end)."""
-        nonlocal next_eval, next_bias, next_print, learning_start_time, learning_start_step, last_eval, last_print
-        if learning_start_time is None and global_step >= args.learning_starts:
-            learning_start_time, learning_start_step = time.time(), global_step
-        if global_step >= next_eval or (final and (not eval_history or eval_history[-1]["frames"] != global_step)):
-            record = {"frames": global_step, "rl_return": evaluate(sac.actor, eval_envs, device)}
-            if elite is not None:
-                record["elite_return"] = evaluate(population, eval_envs, device, members=[elite])
-                writer.add_scalar("eval/elite_return", record["elite_return"], global_step)
-                writer.add_scalar("eval/elite_beats_rl", float(record["elite_return"] > record["rl_return"]),
-                                  global_step)
-            record["return"] = last_eval = max(record["rl_return"], record.get("elite_return", -math.inf))
-            writer.add_scalar("eval/rl_return", record["rl_return"], global_step)
-            writer.add_scalar("eval/return", record["return"], global_step)  # the max, as ERL-Re2 reports
-            eval_history.append(record)
-            while next_eval <= global_step:
-                next_eval += args.eval_freq
-        if global_step >= next_bias and buffer.size >= args.learning_starts:
-            bias = q_bias(sac.actor, sac.critic, bias_env, args.gamma, device, bias_generator)
-            if bias is not None:
-                writer.add_scalar("q/bias", bias[0], global_step)
-                writer.add_scalar("q/normalized_bias", bias[1], global_step)
-            while next_bias <= global_step:
-                next_bias += args.bias_eval_freq
-        if global_step >= next_print:  # ETA from the learning phase's speed: the random phase is much faster
-            if learning_start_time is None:
-                eta = "after the random phase"
-            elif global_step == learning_start_step:  # the learning phase (or the resumed process) just began
-                eta = "on the next line"
-            else:
-                seconds = (args.total_timesteps - global_step) * (time.time() - learning_start_time) / (
-                    global_step - learning_start_step)
-                eta = f"{int(seconds // 3600)}h{int(seconds % 3600 // 60):02d}m{int(seconds % 60):02d}s"
-            fps = (global_step - last_print[0]) / max(time.time() - last_print[1], 1e-9)  # since the previous line
-            last_print = (global_step, time.time())
-            print(f"frames {global_step}/{args.total_timesteps} | {fps:.0f} frames/s | last eval {last_eval:.1f} | "
-                  f"ETA {eta}", flush=True)
-            while next_print <= global_step:
-                next_print += args.print_freq
+LEGACY_COUNTERS = {"global_step": "frames", "pop_frames_total": "population_frames",
+                   "checkpoint_step": "checkpoint_frame"}  # the loop's names in checkpoints written before LoopState
 
-    stop = StopRequest()
-    while True:
-        # ---- (f) the updates that the last generation's frames pay for, with the dynamic batch size. At the top of
-        # the loop, so that a run resumed from a checkpoint written on a signal pays what it still owed.
-        while owed_updates and stop.signum is None:
-            sac.update(owed_batch)
-            owed_updates -= 1
+
+class RunMachinery:
+    """Everything around the algorithm's loop: TensorBoard and wandb, the evaluation, Q-bias and progress schedules,
+    the NaN guard, signals, checkpoints and --resume, and the final summary."""
+
+    def __init__(self, args: Args, run: Run, state: LoopState, sac: EnsembleSAC, buffer: ReplayBuffer,
+                 population: Optional[Actor], distill_optimizer: Optional[PerMemberAdam], rng: np.random.Generator,
+                 env, pop_envs, eval_envs, device):
+        self.args, self.run, self.state, self.sac, self.buffer, self.device = args, run, state, sac, buffer, device
+        self.population, self.distill_optimizer = population, distill_optimizer
+        self.rng, self.eval_envs = rng, eval_envs
+        self.obs_dim, self.act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+        self.bias_generator = torch.Generator(device=device).manual_seed(args.seed + 20_000)  # not training's
+        self.bias_env = make_env(args.env_id, args.seed + 20_000) if args.bias_eval_freq else None
+        self.all_envs = [env, *pop_envs, *eval_envs] + ([self.bias_env] if self.bias_env else [])
+        if run.ckpt is not None:  # --resume: every piece of the training state as it was at the checkpoint
+            self.restore(run.ckpt)
+            print(f"resumed {run.name} at frame {state.frames}", flush=True)
+        os.makedirs(run.dir, exist_ok=True)
+        self.tracking = start_tracking(args, run.name, run.dir)
+        self.writer = SummaryWriter(run.dir, purge_step=state.frames if run.ckpt is not None else None)  # no duplicates
+        if run.ckpt is None:
+            self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(
+                f"|{k}|{v}|" for k, v in vars(args).items()))
+        self.start = (state.frames, time.time())  # frames/s of this process's frames (a resumed run's too)
+        self.learning_start = None  # (frames, seconds) at the first frame of the learning phase: learning_sps
+        self.learning_mark, self.boundary_mark = None, None  # generation boundaries of the learning phase: progress
+        self.stop = StopRequest()
+
+    def models(self) -> dict:
+        return model_state(self.sac, self.population, self.state.elite, self.obs_dim, self.act_dim, self.args)
+
+    def restore(self, ckpt: dict) -> None:
+        self.sac.load_state_dict(ckpt["sac"])
+        self.buffer.load_state_dict(ckpt["buffer"])
+        if self.population is not None:
+            self.population.load_state_dict(ckpt["population"])
+            self.distill_optimizer.load_state_dict(ckpt["distill_optimizer"])
+        set_random_states(ckpt["random_states"], self.rng, self.bias_generator, self.all_envs)
+        loop = ckpt.get("loop") or {LEGACY_COUNTERS.get(k, k): v for k, v in ckpt["counters"].items()}
+        for name, value in loop.items():
+            setattr(self.state, name, value)
+
+    def save(self) -> None:
+        write_checkpoint(self.run.checkpoint_path, {
+            **self.models(), "loop": asdict(self.state), "sac": self.sac.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "random_states": random_states(self.rng, self.bias_generator, self.all_envs),
+            "distill_optimizer": None if self.population is None else self.distill_optimizer.state_dict()})
+
+    def guard(self, scalars: dict) -> None:
+        stop_if_not_finite(scalars, self.state.frames, self.run.checkpoint_path, self.state.checkpoint_frame)
+
+    def finite(self, action: np.ndarray) -> np.ndarray:
+        """Diverged weights: name the loss before the physics breaks on a non-finite action."""
+        if not np.isfinite(action).all():
+            self.guard(self.sac.pop_stats())
+        return action
+
+    def log_generation(self, gen: Generation) -> None:
+        self.guard(log_generation(self.writer, gen, self.state.generation, self.state.frames))
+
+    def log_episode(self, episode_return: float, episode_length: int) -> None:
+        self.writer.add_scalar("charts/episodic_return", episode_return, self.state.frames)
+        self.writer.add_scalar("charts/episodic_length", episode_length, self.state.frames)
+
+    def generation_boundary(self) -> bool:
+        """Between generations, no episode half played: log the updates, checkpoint when due, when asked to stop or
+        at the end (so that a larger --total-timesteps can extend the run), exit on a signal. False at the end."""
+        args, state, sac, writer = self.args, self.state, self.sac, self.writer
         if sac.stats:
             stats = sac.pop_stats()
             for key, value in stats.items():
-                writer.add_scalar(key, value, global_step)
-            if population is not None:  # the batch of the updates that paid for the population's frames
-                writer.add_scalar("charts/dynamic_batch_size", owed_batch, global_step)
-            stop_if_not_finite(stats, global_step, checkpoint_path, checkpoint_step)
-        if global_step > start_step:
-            writer.add_scalar("charts/SPS", int((global_step - start_step) / (time.time() - start_time)), global_step)
-
-        # ---- a generation boundary, no episode half played: checkpoint when due, asked to stop, or at the end (so
-        # that a larger --total-timesteps can extend the run), then stop or end
-        at_end = global_step >= args.total_timesteps and args.checkpoint_freq > 0
-        if stop.signum is not None or next_checkpoint <= global_step or at_end:
-            while next_checkpoint <= global_step:
-                next_checkpoint += args.checkpoint_freq
-            checkpoint_step = global_step
-            counters = dict(zip(COUNTERS, (global_step, rl_frames, pop_frames_total, generation, elite, owed_updates,
-                                           owed_batch, next_eval, next_bias, next_print, next_checkpoint,
-                                           checkpoint_step, eval_history, last_eval)))
-            write_checkpoint(checkpoint_path, {
-                **model_state(sac, population, elite, obs_dim, act_dim, args), "counters": counters,
-                "sac": sac.state_dict(), "buffer": buffer.state_dict(), "random_states": random_states(
-                    rng, bias_generator, all_envs),
-                "distill_optimizer": None if population is None else distill_optimizer.state_dict()})
-        if stop.signum is not None:
-            print(f"interrupted at frame {global_step}; resume with: python {SCRIPT} --resume {run_dir}",
+                writer.add_scalar(key, value, state.frames)
+            if self.population is not None:  # the batch of the updates that paid for the population's frames
+                writer.add_scalar("charts/dynamic_batch_size", state.owed_batch, state.frames)
+            self.guard(stats)
+        if state.frames > self.start[0]:
+            writer.add_scalar("charts/SPS", int((state.frames - self.start[0]) / (time.time() - self.start[1])),
+                              state.frames)
+        self.boundary_mark = (state.frames, time.time())
+        if self.learning_mark is None and state.frames >= args.learning_starts:
+            self.learning_mark = self.boundary_mark
+        at_end = state.frames >= args.total_timesteps and args.checkpoint_freq > 0
+        if self.stop.signum is not None or state.next_checkpoint <= state.frames or at_end:
+            while state.next_checkpoint <= state.frames:
+                state.next_checkpoint += args.checkpoint_freq
+            state.checkpoint_frame = state.frames
+            self.save()
+        if self.stop.signum is not None:
+            print(f"interrupted at frame {state.frames}; resume with: python {SCRIPT} --resume {self.run.dir}",
                   file=sys.stderr, flush=True)
             writer.close()
-            finish_tracking(tracking, None)
-            stop.restore()
-            sys.exit(128 + stop.signum)
-        if global_step >= args.total_timesteps:
-            break
+            finish_tracking(self.tracking, None)
+            self.stop.restore()
+            sys.exit(128 + self.stop.signum)
+        return state.frames < args.total_timesteps
 
-        # ---- (a)-(d) one generation of the population, once the random phase is over
-        pop_frames = 0
-        if population is not None and global_step >= args.learning_starts:
-            gen = run_generation(args, population, sac, buffer, distill_optimizer, pop_envs, rng,
-                                 args.total_timesteps - global_step, device)
-            elite, pop_frames, generation = gen.elites[0], gen.frames, generation + 1
-            global_step, pop_frames_total = global_step + gen.frames, pop_frames_total + gen.frames
-            stop_if_not_finite(log_generation(writer, gen, generation, global_step), global_step, checkpoint_path,
-                               checkpoint_step)
-            evaluate_and_report()
+    def evaluate_and_report(self, final: bool = False) -> None:
+        """Evaluation, Q bias and the progress line, whichever is due at this frame (all of them at the end)."""
+        args, state, writer, sac, population = self.args, self.state, self.writer, self.sac, self.population
+        if self.learning_start is None and state.frames >= args.learning_starts:
+            self.learning_start = (state.frames, time.time())
+        if state.frames >= state.next_eval or (final and (not state.eval_history
+                                                          or state.eval_history[-1]["frames"] != state.frames)):
+            record = {"frames": state.frames, "rl_return": evaluate(sac.actor, self.eval_envs, self.device)}
+            if state.elite is not None:
+                record["elite_return"] = evaluate(population, self.eval_envs, self.device, members=[state.elite])
+                writer.add_scalar("eval/elite_return", record["elite_return"], state.frames)
+                writer.add_scalar("eval/elite_beats_rl", float(record["elite_return"] > record["rl_return"]),
+                                  state.frames)
+            record["return"] = state.last_eval = max(record["rl_return"], record.get("elite_return", -math.inf))
+            writer.add_scalar("eval/rl_return", record["rl_return"], state.frames)
+            writer.add_scalar("eval/return", record["return"], state.frames)  # the max, as ERL-Re2 reports
+            state.eval_history.append(record)
+            while state.next_eval <= state.frames:
+                state.next_eval += args.eval_freq
+        if state.frames >= state.next_bias and self.buffer.size >= args.learning_starts:
+            bias = q_bias(sac.actor, sac.critic, self.bias_env, args.gamma, self.device, self.bias_generator)
+            if bias is not None:
+                writer.add_scalar("q/bias", bias[0], state.frames)
+                writer.add_scalar("q/normalized_bias", bias[1], state.frames)
+            while state.next_bias <= state.frames:
+                state.next_bias += args.bias_eval_freq
+        if state.frames >= state.next_print:
+            print(progress_line(state.frames, args.total_timesteps, state.last_eval, self.learning_mark,
+                                self.boundary_mark), flush=True)
+            while state.next_print <= state.frames:
+                state.next_print += args.print_freq
 
-        # ---- (e) the RL actor plays one episode, one SAC update (batch `batch_size`) per frame (Alg. 1 l.7-22)
-        obs = env.reset()[0].astype(np.float32)
-        episode_return, episode_length, done = 0.0, 0, False
-        while not done and global_step < args.total_timesteps and stop.signum is None:
-            if global_step < args.learning_starts:  # uniform random actions before learning starts
-                action = rng.uniform(low, high, size=(1, act_dim)).astype(np.float32)[0]
-            else:
-                action = rl_policy(obs[None])[0]
-                if not np.isfinite(action).all():  # diverged weights: name the loss before the physics breaks on it
-                    stop_if_not_finite(sac.pop_stats(), global_step, checkpoint_path, checkpoint_step)
-            next_obs, reward, terminated, truncated, _ = env.step(action)
-            next_obs = next_obs.astype(np.float32)
-            buffer.add(obs[None], next_obs[None], action[None], [reward], [terminated])  # truncated is not terminal
-            global_step, rl_frames = global_step + 1, rl_frames + 1
-            episode_return, episode_length = episode_return + float(reward), episode_length + 1
-            evaluate_and_report()
-            if global_step >= args.learning_starts:
-                sac.update(args.batch_size)
-            obs, done = next_obs, terminated or truncated
-        if episode_length and done:
-            writer.add_scalar("charts/episodic_return", episode_return, global_step)
-            writer.add_scalar("charts/episodic_length", episode_length, global_step)
-        owed_updates = pop_frames  # paid at the top of the loop, step (f)
-        owed_batch = dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch \
-            else args.batch_size
-
-    stop.restore()
-    learning_sps = None
-    if learning_start_time is not None and global_step > learning_start_step:
-        learning_sps = (global_step - learning_start_step) / (time.time() - learning_start_time)
-    evaluate_and_report(final=True)
-    summary = {"frames": global_step, "rl_frames": rl_frames, "population_frames": pop_frames_total,
-               "generations": generation, "updates": sac.num_updates, "learning_sps": learning_sps,
-               "final_return": last_eval, "eval_history": eval_history, "run_name": run_name}
-    if args.save_model:
-        path = os.path.join(run_dir, "erltd.pt")
-        save_checkpoint(path, sac, population, elite, obs_dim, act_dim, args)
-        summary["model_path"] = path
-        print(f"model saved to {path}")
-    print("summary " + json.dumps(strict_json(summary), allow_nan=False), flush=True)
-    for e in all_envs:
-        e.close()
-    writer.close()
-    finish_tracking(tracking, video_dir)
-    return summary
+    def finish(self) -> dict:
+        """The final evaluation, the model (--save-model) and the summary line; closes everything."""
+        state, args = self.state, self.args
+        self.stop.restore()
+        learning_sps = None
+        if self.learning_start is not None and state.frames > self.learning_start[0]:
+            learning_sps = (state.frames - self.learning_start[0]) / (time.time() - self.learning_start[1])
+        self.evaluate_and_report(final=True)
+        summary = {"frames": state.frames, "rl_frames": state.rl_frames, "population_frames": state.population_frames,
+                   "generations": state.generation, "updates": self.sac.num_updates, "learning_sps": learning_sps,
+                   "final_return": state.last_eval, "eval_history": state.eval_history, "run_name": self.run.name}
+        if args.save_model:
+            path = os.path.join(self.run.dir, "erltd.pt")
+            write_checkpoint(path, self.models())
+            summary["model_path"] = path
+            print(f"model saved to {path}")
+        print("summary " + json.dumps(strict_json(summary), allow_nan=False), flush=True)
+        for e in self.all_envs:
+            e.close()
+        self.writer.close()
+        finish_tracking(self.tracking, self.run.video_dir)
+        return summary
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(tyro.cli(Args, args=refuse_renamed_flags(sys.argv[1:])))

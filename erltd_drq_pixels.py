@@ -2,8 +2,12 @@
 # Learning Enhanced with Truncated Variance and Distillation Mutation", AAAI 2024, Table 1). The twin of
 # erltd_continuous.py: the ensemble, truncated-variance backup, population, fitness and distillation mutation keep
 # its names and lines; what differs is what pixels change (DMC env and rendering, conv encoder, random-shift
-# augmentation, frame-stack replay buffer, DrQ's target and critic averaging). "Alg. 1 l.N" points at the paper's
-# Algorithm 1, "eq. (N)" at its equations; README.md lists where we deviate.
+# augmentation, frame-stack replay buffer, DrQ's target and critic averaging). Below the "run machinery" ruler lives
+# what a first reading may skip (argument checks, checkpoints and resume, signals, NaN guard, tracking, logging and
+# progress). "Alg. 1 l.N" points at the paper's Algorithm 1, "eq. (N)" at its equations; README.md lists where we
+# deviate.
+from __future__ import annotations  # lazy: the choices of --backup and --mutation are the tables below
+
 import collections
 import ctypes
 import glob
@@ -17,8 +21,8 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import asdict, dataclass
-from typing import Literal, Optional
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Literal, NamedTuple, Optional
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # software rendering on machines without a display (set before mujoco)
 
@@ -36,6 +40,117 @@ CAMERA_ID = {"quadruped": 2}
 
 @dataclass
 class Args:
+    # The paper's method, in Algorithm 1's order: environment and budget
+    env_id: str = "cartpole-swingup"
+    """the DeepMind Control task as domain-task (cartpole-swingup, walker-walk, ball_in_cup-catch, ...)"""
+    total_timesteps: int = 500_000
+    """total environment frames (action repeats included), those of the RL actor and of every population member"""
+    learning_starts: int = -1
+    """random frames of the RL actor before any update and before the population plays (-1: 1000 agent steps)"""
+    action_repeat: int = 0
+    """environment frames per agent step (0: PlaNet's value for the domain)"""
+    frame_stack: int = 3
+    """rendered frames stacked into one observation"""
+    image_size: int = 84
+    """height and width of the rendered frames"""
+
+    # Networks (Alg. 1 l.1-4) and replay buffer (l.5)
+    actor_hidden: int = 1024
+    """width of the two hidden layers of every actor head (RL and population)"""
+    feature_dim: int = 50
+    """size of the Linear-LayerNorm-tanh embedding of the conv features (the critic's and every actor's own)"""
+    num_q: int = 4
+    """K, the number of critic heads on the shared encoder"""
+    critic_hidden: int = 1024
+    """width of the critic heads' hidden layers"""
+    critic_layers: int = 2
+    """number of hidden layers of every critic head"""
+    init: Literal["orthogonal", "torch"] = "orthogonal"
+    """DrQ's initialisation (orthogonal linear weights, delta-orthogonal convs, zero biases) or PyTorch's default"""
+    buffer_size: int = 100_000
+    """the replay buffer's capacity in transitions (every frame is stored once)"""
+
+    # SAC updates with the truncated-variance target (l.12-22)
+    batch_size: int = 512
+    """batch of the updates made during the RL actor's episode (512 in the paper, 128 in DrQ's config)"""
+    gamma: float = 0.99
+    """the discount factor"""
+    tau: float = 0.01
+    """soft-update rate of the target critic, its encoder included"""
+    policy_lr: float = 1e-3
+    """learning rate of the actor"""
+    q_lr: float = 1e-3
+    """learning rate of the critics and the encoder"""
+    alpha_lr: float = 1e-3
+    """learning rate of the entropy temperature"""
+    alpha_init: float = 0.1
+    """initial entropy temperature"""
+    autotune: bool = True
+    """tune the entropy temperature towards the target entropy -|A|"""
+    policy_frequency: int = 2
+    """update the actor, the temperature and the target critic every this many critic updates"""
+    max_grad_norm: float = 0.0
+    """gradient-norm clip of actor and critic (0: none, as DrQ)"""
+    num_augmentations: int = 2
+    """DrQ's K = M: random shifts of s' averaged in the target, and of s summed in the critic loss"""
+    backup: Literal[tuple(BACKUPS)] = "tv"
+    """Bellman target: tv (truncated variance), mean (NV), nt (NT: penalty always on), min (clipped double-Q), redq"""
+    spread: Literal["std", "variance"] = "std"
+    """the ensemble spread sigma used in the penalty: std (authors' code) or variance (the paper's text)"""
+    penalty_exponent_hi: float = 0.9
+    """the penalty's exponent where sigma > 1 (the x of the paper's alpha-x-y, Fig. 9)"""
+    penalty_exponent_lo: float = 1.0
+    """the penalty's exponent where sigma <= 1 (the y of the paper's alpha-x-y, Fig. 9)"""
+    truncation_threshold: float = 0.28
+    """theta: the penalty is on while the std of a transition's sigma history exceeds it"""
+    sigma_history_len: int = 15
+    """L: length of every transition's sigma history"""
+    redq_subset: int = 2
+    """critics drawn at random for the min of `--backup redq`"""
+
+    # Population: fitness, selection, distillation mutation (l.23-26) and the updates that pay for it
+    pop_size: int = 5
+    """M, the number of population actor heads (0: no EA, plain DrQ with the critic ensemble)"""
+    num_elites: int = 1
+    """elites kept unchanged every generation"""
+    tournament_size: int = 3
+    """size of the selection tournaments"""
+    episodes_per_member: int = 1
+    """episodes every member plays per generation"""
+    q_fitness_prob: float = 0.8
+    """probability that a generation's fitness adds the mean ensemble Q of the members' (s, a) to their returns"""
+    teacher_elite_prob: float = 0.2
+    """probability that a student's teacher is the elite instead of the RL actor"""
+    distill_steps: int = 10
+    """Adam steps of distillation per student and generation"""
+    distill_batch_size: int = 64
+    """states per distillation step"""
+    distill_lr: float = 1e-4
+    """learning rate of the students' own distillation optimisers"""
+    mutation: Literal[tuple(MUTATIONS)] = "distill"
+    """distill (paper), distill-authors (authors' code), gaussian (Fig. 7(a) baseline), none (distillation only)"""
+    mutation_scale: float = 0.1
+    """mutation noise relative to |gradient| (distill*) or to |weight| (gaussian)"""
+    distill_noise: Literal["independent", "shared"] = "independent"
+    """noise z of teacher and student actions in distillation: independent (authors' code) or one z for both (then a
+    fresh copy of its own teacher has gradient 0 and is not mutated)"""
+    dynamic_batch: bool = True
+    """updates that pay for the population's frames use B = int(batch_size*|D|/capacity) + 32 (primacy-bias remedy)"""
+
+    # Evaluation and diagnostics
+    eval_freq: int = 10_000
+    """evaluate the RL actor and the elite every this many frames (0: only at the end)"""
+    eval_episodes: int = 10
+    """deterministic episodes per evaluation, played side by side"""
+    bias_eval_freq: int = 20_000
+    """measure the critics' bias against Monte-Carlo returns every this many frames (0: never)"""
+
+    # DrQ-parity and compatibility: DrQ's choices where ERL-TD's differ
+    actor_q: Literal["auto", "mean", "min"] = "auto"
+    """the actor maximises the mean of the K heads (the authors' ERL-TD) or their min (DrQ's two heads); auto: min
+    with --backup min (so that --pop-size 0 --num-q 2 --backup min is DrQ), mean otherwise"""
+
+    # Run setup
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """the name of this experiment (part of the run name under `runs/`)"""
     seed: int = 1
@@ -45,8 +160,10 @@ class Args:
     cuda: bool = True
     """if toggled, cuda is used when available"""
     threads: int = 1
-    """torch CPU threads (0: torch's default, one per core). One by default, as the state script: beside another job
-    torch's default made its runs 13-20x slower (README, Speed); alone, a CPU run's conv trunk may gain from more"""
+    """torch CPU threads (0: torch's default, one per core); one, as the state script, suits runs beside other jobs
+    (README, Speed)"""
+    fast_render: bool = False
+    """shadows, reflections and MSAA off and one reused camera (much faster on CPU; pixels differ slightly)"""
     capture_video: bool = False
     """record videos of the evaluation episodes of the first evaluation env (under `videos/`, 84x84 frames)"""
     save_model: bool = False
@@ -67,162 +184,10 @@ class Args:
     """write the complete training state to `runs/<run>/checkpoint.pt` every this many frames, at the first generation
     boundary past each multiple (0: never; SIGINT/SIGTERM write one anyway)"""
     resume: Optional[str] = None
-    """continue the run of this checkpoint (a checkpoint.pt, or its run folder) in the same folder, with its arguments"""
-
-    # Environment and DrQ
-    env_id: str = "cartpole-swingup"
-    """the DeepMind Control task as domain-task (cartpole-swingup, walker-walk, ball_in_cup-catch, ...)"""
-    action_repeat: int = 0
-    """environment frames per agent step (0: PlaNet's value for the domain)"""
-    frame_stack: int = 3
-    """rendered frames stacked into one observation"""
-    image_size: int = 84
-    """height and width of the rendered frames"""
-    fast_render: bool = False
-    """shadows, reflections and MSAA off and one reused camera (much faster on CPU; pixels differ slightly)"""
-    total_timesteps: int = 500_000
-    """total environment frames (action repeats included), those of the RL actor and of every population member"""
-    learning_starts: int = -1
-    """random frames of the RL actor before any update and before the population plays (-1: 1000 agent steps)"""
-    buffer_size: int = 100_000
-    """the replay buffer's capacity in transitions (every frame is stored once)"""
-    gamma: float = 0.99
-    """the discount factor"""
-    tau: float = 0.01
-    """soft-update rate of the target critic, its encoder included"""
-    batch_size: int = 512
-    """batch of the updates made during the RL actor's episode (512 in the paper, 128 in DrQ's config)"""
-    dynamic_batch: bool = True
-    """updates that pay for the population's frames use B = int(batch_size*|D|/capacity) + 32 (primacy-bias remedy)"""
-    policy_lr: float = 1e-3
-    """learning rate of the actor"""
-    q_lr: float = 1e-3
-    """learning rate of the critics and the encoder"""
-    alpha_lr: float = 1e-3
-    """learning rate of the entropy temperature"""
-    alpha_init: float = 0.1
-    """initial entropy temperature"""
-    autotune: bool = True
-    """tune the entropy temperature towards the target entropy -|A|"""
-    policy_frequency: int = 2
-    """update the actor, the temperature and the target critic every this many critic updates"""
-    max_grad_norm: float = 0.0
-    """gradient-norm clip of actor and critic (0: none, as DrQ)"""
-    actor_q: Literal["auto", "mean", "min"] = "auto"
-    """the actor maximises the mean of the K heads (the authors' ERL-TD) or their min (DrQ's two heads); auto: min
-    with --backup min (so that --pop-size 0 --num-q 2 --backup min is DrQ), mean otherwise"""
-    init: Literal["orthogonal", "torch"] = "orthogonal"
-    """DrQ's initialisation (orthogonal linear weights, delta-orthogonal convs, zero biases) or PyTorch's default"""
-    actor_hidden: int = 1024
-    """width of the two hidden layers of every actor head (RL and population)"""
-    feature_dim: int = 50
-    """size of the Linear-LayerNorm-tanh embedding of the conv features (the critic's and every actor's own)"""
-    num_augmentations: int = 2
-    """DrQ's K = M: random shifts of s' averaged in the target, and of s summed in the critic loss"""
-
-    # Critic ensemble and truncated-variance backup
-    num_q: int = 4
-    """K, the number of critic heads on the shared encoder"""
-    critic_hidden: int = 1024
-    """width of the critic heads' hidden layers"""
-    critic_layers: int = 2
-    """number of hidden layers of every critic head"""
-    backup: Literal["tv", "mean", "var", "min", "redq"] = "tv"
-    """Bellman target: tv (truncated variance), mean (NV), var (NT, penalty always on), min (clipped double-Q), redq"""
-    spread: Literal["std", "var"] = "std"
-    """the ensemble spread sigma used in the penalty: std (authors' code) or variance (the paper's text)"""
-    alpha_hi: float = 0.9
-    """penalty exponent where sigma > 1 (the x of the paper's alpha-x-y)"""
-    alpha_lo: float = 1.0
-    """penalty exponent where sigma <= 1 (the y of the paper's alpha-x-y)"""
-    var_threshold: float = 0.28
-    """theta: the penalty is on while the std of a transition's sigma history exceeds it"""
-    var_history: int = 15
-    """L: length of every transition's sigma history"""
-    redq_subset: int = 2
-    """critics drawn at random for the min of `--backup redq`"""
-
-    # Population (EA side)
-    pop_size: int = 5
-    """M, the number of population actor heads (0: no EA, plain DrQ with the critic ensemble)"""
-    num_elites: int = 1
-    """elites kept unchanged every generation"""
-    tournament_size: int = 3
-    """size of the selection tournaments"""
-    episodes_per_member: int = 1
-    """episodes every member plays per generation"""
-    q_fitness_prob: float = 0.8
-    """probability that a generation's fitness adds the mean ensemble Q of the members' (s, a) to their returns"""
-    teacher_elite_prob: float = 0.2
-    """probability that a student's teacher is the elite instead of the RL actor"""
-    distill_steps: int = 10
-    """Adam steps of distillation per student and generation"""
-    distill_batch_size: int = 64
-    """states per distillation step"""
-    distill_lr: float = 1e-4
-    """learning rate of the students' own distillation optimisers"""
-    mutation: Literal["distill", "distill-authors", "gaussian", "none"] = "distill"
-    """distill (paper), distill-authors (authors' code), gaussian (Fig. 7(a) baseline), none (distillation only)"""
-    mutation_scale: float = 0.1
-    """mutation noise relative to |gradient| (distill*) or to |weight| (gaussian)"""
-    distill_noise: Literal["independent", "shared"] = "independent"
-    """noise z of teacher and student actions in distillation: independent (authors' code) or one z for both (then a
-    fresh copy of its own teacher has gradient 0 and is not mutated)"""
-
-    # Evaluation
-    eval_freq: int = 10_000
-    """evaluate the RL actor and the elite every this many frames (0: only at the end)"""
-    eval_episodes: int = 10
-    """deterministic episodes per evaluation, played side by side"""
-    bias_eval_freq: int = 20_000
-    """measure the critics' bias against Monte-Carlo returns every this many frames (0: never)"""
+    """continue the run of this checkpoint (a checkpoint.pt or its run folder) in the same folder, with its arguments"""
 
 
-def validate_args(args: Args) -> None:
-    """Impossible settings end the run with one line that says what to do."""
-    if args.track:
-        try:
-            import wandb  # noqa: F401
-        except ImportError:
-            fail("--track needs wandb: pip install wandb (or drop --track)")
-    sizes = dict(total_timesteps=1, buffer_size=1, batch_size=1, num_q=1, critic_hidden=1, critic_layers=1,
-                 actor_hidden=1, var_history=2, episodes_per_member=1, distill_batch_size=1, eval_episodes=1,
-                 policy_frequency=1, tournament_size=1, redq_subset=1, num_elites=1, learning_starts=-1, pop_size=0,
-                 distill_steps=0, eval_freq=0, bias_eval_freq=0, threads=0, print_freq=0, checkpoint_freq=0, action_repeat=0, frame_stack=1,
-                 image_size=16, feature_dim=1, num_augmentations=1)
-    for name, least in sizes.items():
-        if getattr(args, name) < least:
-            fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; it must be at least {least}")
-    for name in ("q_fitness_prob", "teacher_elite_prob"):
-        if not 0.0 <= getattr(args, name) <= 1.0:
-            fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; a probability lies in [0, 1]")
-    if not (0.0 < args.tau <= 1.0 and 0.0 <= args.gamma <= 1.0):
-        fail(f"--tau {args.tau} must lie in (0, 1] and --gamma {args.gamma} in [0, 1]")
-    if args.num_q < 2 and args.backup != "mean":
-        fail(f"--backup {args.backup} needs an ensemble: use --num-q 2 or more (or --backup mean with one critic)")
-    if args.backup == "redq" and args.redq_subset > args.num_q:
-        fail(f"--backup redq draws --redq-subset {args.redq_subset} of --num-q {args.num_q} critics: raise --num-q")
-    if 0 < args.pop_size <= args.num_elites:
-        fail(f"--pop-size {args.pop_size} with --num-elites {args.num_elites} leaves no student for --mutation "
-             f"{args.mutation}: use --pop-size {args.num_elites + 1} or more, or --pop-size 0 for plain DrQ")
-
-
-def fail(message: str) -> None:
-    sys.exit(f"{os.path.basename(sys.argv[0]) or 'erltd'}: error: {message}")
-
-
-def keep_freed_memory_in_the_heap() -> None:
-    """glibc hands freed blocks over 128 KB back to the OS and page-faults them in again at the next allocation; the
-    critics' [K, batch, hidden] activations pay that on every update. Raising the thresholds took a K = 4,
-    batch-256 CPU update from 12.3 to 8.9 ms here (README, Speed). No-op where the C library is not glibc."""
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        libc.mallopt(-3, 256 << 20)  # M_MMAP_THRESHOLD
-        libc.mallopt(-1, 512 << 20)  # M_TRIM_THRESHOLD
-    except (OSError, AttributeError):
-        pass
-
-
+# ---------------------------------------------------------------- environment: DMC from pixels
 class DMCPixels:
     """A DeepMind Control task seen through its camera: `frame_stack` rendered RGB frames stacked on the channel
     axis (uint8 [3*stack, size, size]), `action_repeat` physics steps per agent step with their rewards summed, and
@@ -289,75 +254,6 @@ class DMCPixels:
         if self.camera is not None:
             self.camera._render_context = None
         self.env.close()
-
-
-def gl_failure(error: Exception) -> str:
-    return (f"cannot render with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r} ({type(error).__name__}: {error}); "
-            f"install Mesa (apt-get install libegl1 libgl1, or libosmesa6 for osmesa) and set MUJOCO_GL=egl or osmesa")
-
-
-def import_suite():
-    """dm_control's suite, or a one-line error: it is missing, or MUJOCO_GL names no usable OpenGL."""
-    try:
-        from dm_control import suite
-    except ImportError as error:
-        fail(f"erltd_drq_pixels.py needs dm_control ({error}); pip install -r requirements.txt")
-    except Exception as error:  # dm_control checks MUJOCO_GL and loads OpenGL when it is imported
-        fail(gl_failure(error))
-    return suite
-
-
-def parse_env_id(env_id: str):
-    """`domain-task` -> (domain, task), with a one-line error that lists the valid ones."""
-    suite = import_suite()
-    domain, _, task = env_id.partition("-")
-    domains = sorted({d for d, _ in suite.ALL_TASKS})
-    if domain not in domains:
-        fail(f"unknown DMC domain {domain!r} in --env-id {env_id}; domains: {', '.join(domains)}")
-    tasks = sorted(t for d, t in suite.ALL_TASKS if d == domain)
-    if task not in tasks:
-        fail(f"unknown task {task!r} for domain {domain} in --env-id {env_id}; tasks: {', '.join(tasks)}")
-    return domain, task
-
-
-def make_env(args: Args, seed: int, video_dir: Optional[str] = None, extra_agent_steps: int = 0) -> DMCPixels:
-    try:
-        env = DMCPixels(args.env_id, seed, args.action_repeat, args.frame_stack, args.image_size, args.fast_render,
-                        extra_agent_steps)
-        env.reset()
-    except Exception as error:  # no usable OpenGL: say what to set or install, not a trace from inside mujoco
-        if any(word in f"{type(error).__name__} {error}".lower() for word in ("gl", "render", "display", "context")):
-            fail(gl_failure(error))
-        raise
-    if video_dir:
-        env = VideoRecorder(env, video_dir)
-    return env
-
-
-class VideoRecorder:
-    """Writes every episode of the wrapped env as an mp4 of the frames the agent sees (imageio)."""
-
-    def __init__(self, env: DMCPixels, folder: str):
-        self.env, self.folder, self.episode, self.images = env, folder, 0, []
-        os.makedirs(folder, exist_ok=True)
-
-    def reset(self):
-        obs, info = self.env.reset()
-        self.images = [obs[-3:].transpose(1, 2, 0)]
-        return obs, info
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self.images.append(obs[-3:].transpose(1, 2, 0))
-        if terminated or truncated:
-            import imageio
-
-            imageio.mimsave(os.path.join(self.folder, f"eval-episode-{self.episode}.mp4"), self.images, fps=30)
-            self.episode += 1
-        return obs, reward, terminated, truncated, info
-
-    def __getattr__(self, name):
-        return getattr(self.env, name)
 
 
 # ---------------------------------------------------------------- networks
@@ -622,33 +518,51 @@ def ensemble_spread(q_next: torch.Tensor, spread: str = "std") -> torch.Tensor:
     """sigma = std_k (authors' code) or var_k (paper's "Q_var") of the K target values [K, batch]."""
     if q_next.shape[0] < 2:
         return torch.zeros_like(q_next[0])
-    return q_next.var(0) if spread == "var" else q_next.std(0)
+    return q_next.var(0) if spread == "variance" else q_next.std(0)
 
 
-def overestimation_penalty(sigma: torch.Tensor, alpha_hi: float = 0.9, alpha_lo: float = 1.0) -> torch.Tensor:
-    """Q_over before truncation, eq. (4): sigma^alpha_hi where sigma > 1, sigma^alpha_lo elsewhere (Fig. 9)."""
-    return torch.where(sigma > 1, sigma.pow(alpha_hi), sigma.pow(alpha_lo))
+def overestimation_penalty(sigma: torch.Tensor, exponent_hi: float = 0.9, exponent_lo: float = 1.0) -> torch.Tensor:
+    """Q_over before truncation, eq. (4): sigma^exponent_hi where sigma > 1, sigma^exponent_lo elsewhere (Fig. 9)."""
+    return torch.where(sigma > 1, sigma.pow(exponent_hi), sigma.pow(exponent_lo))
 
 
-def truncated_variance_penalty(sigma, history_std, var_threshold=0.28, alpha_hi=0.9, alpha_lo=1.0):
+def truncated_variance_penalty(sigma, history_std, threshold=0.28, exponent_hi=0.9, exponent_lo=1.0):
     """Eq. (4): the penalty is on while sigma is still moving (std of its history above theta), off once stable."""
-    penalty = overestimation_penalty(sigma, alpha_hi, alpha_lo)
-    return torch.where(history_std > var_threshold, penalty, torch.zeros_like(penalty))
+    penalty = overestimation_penalty(sigma, exponent_hi, exponent_lo)
+    return torch.where(history_std > threshold, penalty, torch.zeros_like(penalty))
 
 
-def next_state_value(q_next, sigma, history_std, backup="tv", var_threshold=0.28, alpha_hi=0.9, alpha_lo=1.0,
-                     redq_critics=None):
-    """V(s') before the entropy bonus, eq. (3), for every --backup mode; returns (value, penalty subtracted)."""
-    if backup in ("min", "redq"):  # clipped double-Q over the ensemble, or over a random subset (REDQ)
-        q = q_next if redq_critics is None else q_next[redq_critics]
-        return q.min(0).values, torch.zeros_like(sigma)
-    if backup == "mean":  # NV ablation
-        penalty = torch.zeros_like(sigma)
-    elif backup == "var":  # NT ablation: the penalty without truncation
-        penalty = overestimation_penalty(sigma, alpha_hi, alpha_lo)
-    else:
-        penalty = truncated_variance_penalty(sigma, history_std, var_threshold, alpha_hi, alpha_lo)
+def tv_backup(q_next, sigma, history_std, args, subset):
+    """TV, the paper's backup, eq. (3)-(4): the ensemble mean less the truncated penalty."""
+    penalty = truncated_variance_penalty(sigma, history_std, args.truncation_threshold, args.penalty_exponent_hi,
+                                         args.penalty_exponent_lo)
     return q_next.mean(0) - penalty, penalty
+
+
+def mean_backup(q_next, sigma, history_std, args, subset):
+    """NV ablation (Fig. 7(b)): the ensemble mean, never a penalty."""
+    return q_next.mean(0), torch.zeros_like(sigma)
+
+
+def nt_backup(q_next, sigma, history_std, args, subset):
+    """NT ablation (Fig. 7(b)): the penalty without truncation, always on."""
+    penalty = overestimation_penalty(sigma, args.penalty_exponent_hi, args.penalty_exponent_lo)
+    return q_next.mean(0) - penalty, penalty
+
+
+def min_backup(q_next, sigma, history_std, args, subset):
+    """Clipped double-Q over the ensemble, as SAC and TD3 (Fig. 8)."""
+    return q_next.min(0).values, torch.zeros_like(sigma)
+
+
+def redq_backup(q_next, sigma, history_std, args, subset):
+    """REDQ (Fig. 8): the min over `subset`, critics drawn at random for every update."""
+    return q_next[subset].min(0).values, torch.zeros_like(sigma)
+
+
+# --backup: V(s') before the entropy bonus, eq. (3), and the penalty it subtracted. One signature:
+# (target values q_next [K, batch], their spread sigma, sigma's history std, args, the drawn critics or None).
+BACKUPS = {"tv": tv_backup, "mean": mean_backup, "nt": nt_backup, "min": min_backup, "redq": redq_backup}
 
 
 def bellman_target(reward, terminated, gamma, value_next, next_log_prob, alpha):
@@ -734,8 +648,7 @@ class EnsembleDrQ:
             redq = torch.randperm(args.num_q, device=idx.device)[: args.redq_subset] if args.backup == "redq" else None
             targets, penalties = [], []
             for q, log_prob, sigma_shift in zip(q_next, next_log_prob, sigmas):
-                value_next, penalty = next_state_value(q, sigma_shift, history_std, args.backup, args.var_threshold,
-                                                       args.alpha_hi, args.alpha_lo, redq)
+                value_next, penalty = BACKUPS[args.backup](q, sigma_shift, history_std, args, redq)
                 targets.append(bellman_target(rewards, terminated, args.gamma, value_next, log_prob, alpha))
                 penalties.append(penalty)
             target = torch.stack(targets).mean(0)
@@ -747,7 +660,7 @@ class EnsembleDrQ:
         self.critic_optimizer.step()
         stats = {"losses/qf_loss": critic_loss.detach(), "losses/qf_values": q_mean,
                  "q/sigma_mean": sigma.mean(), "q/penalty_mean": torch.stack(penalties).mean(),
-                 "q/truncation_fraction": (history_std > args.var_threshold).float().mean(),
+                 "q/truncation_fraction": (history_std > args.truncation_threshold).float().mean(),
                  "q/sigma_history_std": history_std.mean()}
 
         if self.num_updates % args.policy_frequency == 0:  # Alg. 1 l.20-22, delayed as DrQ
@@ -903,34 +816,56 @@ def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor:
     return losses[0], losses[-1]
 
 
+def distill_delta(w, g, scale):
+    """The paper's text: W += sign(g) |eps|, eps ~ N(0, (scale |g|)^2), g the distillation's gradient."""
+    eps = torch.randn_like(g) * scale * g.abs()
+    return torch.sign(g) * eps.abs()
+
+
+def distill_authors_delta(w, g, scale):
+    """The authors' code: W += g + |eps|, eps ~ N(0, (scale |g|)^2)."""
+    eps = torch.randn_like(g) * scale * g.abs()
+    return g + eps.abs()
+
+
+def gaussian_delta(w, g, scale):
+    """Fig. 7(a)'s baseline: W += eps, eps ~ N(0, (scale |W|)^2); no distillation."""
+    return torch.randn_like(w) * scale * w.abs()
+
+
+class Mutation(NamedTuple):
+    delta: Optional[Callable]  # (students' weights, their gradients or None, scale) -> the change; None: no change
+    distills: bool  # distillation runs first, and leaves its gradient g in .grad
+    log_std_only: bool = False  # the log-std head's weight only (else every weight matrix)
+
+
+# --mutation: how the students (every member but the elites) are mutated after distillation (paper, "Distillation
+# Mutation"); a new operator is one delta function and one entry here.
+MUTATIONS = {"distill": Mutation(distill_delta, distills=True),
+             "distill-authors": Mutation(distill_authors_delta, distills=True, log_std_only=True),
+             "gaussian": Mutation(gaussian_delta, distills=False),
+             "none": Mutation(None, distills=True)}  # distillation only
+
+
 @torch.no_grad()
 def mutate(population: Actor, students, mutation: str, scale: float) -> torch.Tensor:
-    """Mutation of the students (never the elite); returns the L2 size of each student's change.
-    distill:         W += sign(g) |eps|, eps ~ N(0, (scale |g|)^2), every weight matrix (paper's text)
-    distill-authors: W += g + |eps|,     eps ~ N(0, (scale |g|)^2), log-std head's weight only (authors' code)
-    gaussian:        W += eps,           eps ~ N(0, (scale |W|)^2), every weight matrix (Fig. 7(a) baseline)
-    none:            no change (distillation only)
-    g is the gradient that `distill` left in .grad."""
+    """Mutation of the students (never the elite) by MUTATIONS[mutation]; returns the L2 size of each one's change."""
+    operator = MUTATIONS[mutation]
     students = torch.as_tensor(students, device=population.fc1.weight.device)
     size = torch.zeros(len(students), device=students.device)
-    if mutation == "none":
+    if operator.delta is None:
         return size
-    weights = [population.log_std_head.weight] if mutation == "distill-authors" else population.weight_matrices()
+    weights = [population.log_std_head.weight] if operator.log_std_only else population.weight_matrices()
     for w in weights:
-        if mutation == "gaussian":
-            delta = torch.randn_like(w[students]) * scale * w[students].abs()
-        else:
-            g = w.grad[students]
-            eps = torch.randn_like(g) * scale * g.abs()
-            delta = g + eps.abs() if mutation == "distill-authors" else torch.sign(g) * eps.abs()
+        delta = operator.delta(w[students], w.grad[students] if operator.distills else None, scale)
         w[students] += delta
         size += delta.pow(2).sum((1, 2))
     return size.sqrt()
 
 
 # ---------------------------------------------------------------- rollouts, evaluation
-def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, buffer=None, on_step=None):
-    """Step all `envs` side by side until each has finished `episodes_per_env` episodes or `frame_budget` agent
+def play_episodes(envs, policy, episodes_per_env=1, step_budget=None, buffer=None, on_step=None):
+    """Step all `envs` side by side until each has finished `episodes_per_env` episodes or `step_budget` agent
     steps are spent, so that one batched forward picks every env's action: `policy(obs [n_envs, ...]) -> actions`.
     Every joint step of the active envs goes into `buffer` when given, env i as frame stream i (Alg. 1 l.7-11; a
     time-limit end is stored as not terminal; `first` marks the observations that open an episode, whose frame the
@@ -941,11 +876,11 @@ def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, buffer=No
     rows = [[] for _ in range(n)]
     obs = np.stack([env.reset()[0] for env in envs])
     todo, first = np.full(n, episodes_per_env), np.ones(n, dtype=bool)
-    running, returns, frames = np.zeros(n), [[] for _ in range(n)], 0
+    running, returns, steps = np.zeros(n), [[] for _ in range(n)], 0
     while True:
         active = np.flatnonzero(todo > 0)
-        if frame_budget is not None:
-            active = active[: max(frame_budget - frames, 0)]
+        if step_budget is not None:
+            active = active[: max(step_budget - steps, 0)]
         if active.size == 0:
             break
         actions = policy(obs)
@@ -954,7 +889,7 @@ def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, buffer=No
         for i in active:
             next_obs[i], rewards[i], terminated[i], truncated, _ = envs[i].step(actions[i])
             done[i] = terminated[i] or truncated
-        frames += active.size
+        steps += active.size
         running[active] += rewards[active]
         if buffer is not None:
             added = buffer.add(obs[active], next_obs[active], actions[active], rewards[active], terminated[active],
@@ -974,7 +909,7 @@ def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, buffer=No
     for i in range(n):
         if not returns[i]:
             returns[i].append(running[i])
-    return returns, frames, rows
+    return returns, steps, rows
 
 
 def actor_policy(actor: Actor, encode, device, deterministic: bool, members=None, one_member_per_env: bool = False,
@@ -1039,7 +974,308 @@ def q_bias(actor: Actor, critic: EnsembleCritic, encode, env, gamma: float, devi
     return bias, bias / max(abs(float(np.mean(returns[:horizon]))), 1e-6)
 
 
-# ---------------------------------------------------------------- checkpoints: models, training state, resume
+# ---------------------------------------------------------------- one generation of the population
+@dataclass
+class Generation:
+    """What one generation did, for logging and for the tests of its wiring (`steps`: agent steps played)."""
+    steps: int
+    returns: list
+    fitness: np.ndarray
+    q_fitness: bool
+    elites: list
+    survivors: list
+    replaced: list
+    sources: list
+    students: list
+    teacher_is_elite: np.ndarray
+    distill_loss_first: Optional[torch.Tensor]
+    distill_loss_last: Optional[torch.Tensor]
+    mutation_size: torch.Tensor
+
+
+def run_generation(args: Args, population: Actor, drq: EnsembleDrQ, buffer: FrameStackReplayBuffer,
+                   distill_optimizer: PerMemberAdam, pop_envs, rng: np.random.Generator, step_budget: int,
+                   device) -> Generation:
+    """Steps (a)-(d) of one generation; the caller counts its frames (agent steps times the action repeat) and
+    pays its agent steps in DrQ updates (step (f))."""
+    # (a) every member plays its episodes with sampled actions; their frames go into the shared buffer (l.7-11)
+    member_policy = actor_policy(population, drq.encode, device, deterministic=False, one_member_per_env=True)
+    returns, steps, rows = play_episodes(pop_envs, member_policy, args.episodes_per_member, step_budget, buffer)
+    # (b) fitness: mean return, plus (with probability q_fitness_prob) the mean ensemble Q of the member's (s, a),
+    # the paper's "both evaluation methods simultaneously" (Alg. 1 l.23)
+    fitness = np.array([np.mean(r) for r in returns])
+    q_fitness = bool(rng.random() < args.q_fitness_prob)
+    if q_fitness:
+        with torch.no_grad():
+            for member, member_rows in enumerate(rows):
+                if member_rows:
+                    q = torch.cat([drq.critic(buffer.stacked(buffer.obs_frames[chunk.cpu()]), buffer.actions[chunk])
+                                   for chunk in torch.stack(member_rows).split(256)], 1)
+                    fitness[member] += float(q.mean())
+    # (c) rank, keep the elites, tournament selection, refill with copies of elite and RL actor (l.24-25)
+    elites, survivors, replaced = select_next_generation(fitness, args.num_elites, args.tournament_size, rng)
+    sources = refill_population(population, drq.actor, elites, replaced, distill_optimizer)
+    # (d) distillation mutation of every member except the elites (l.26): teacher = elite w.p. teacher_elite_prob
+    students = survivors + replaced
+    teacher_is_elite = rng.random(len(students)) < args.teacher_elite_prob
+    first_loss = last_loss = None
+    if MUTATIONS[args.mutation].distills:
+        first_loss, last_loss = distill(population, students, teacher_is_elite, elites[0], drq.actor, buffer,
+                                        distill_optimizer, args.distill_steps, args.distill_batch_size, drq.encode,
+                                        args.distill_noise)
+    mutation_size = mutate(population, students, args.mutation, args.mutation_scale)
+    return Generation(steps, returns, fitness, q_fitness, elites, survivors, replaced, sources, students,
+                      teacher_is_elite, first_loss, last_loss, mutation_size)
+
+
+# ---------------------------------------------------------------- the training loop (Alg. 1)
+@dataclass
+class LoopState:
+    """What the loop carries from one generation to the next; a checkpoint saves and restores it whole."""
+    frames: int = 0  # environment frames of every actor (agent steps x action repeat), the budget's unit
+    rl_frames: int = 0
+    population_frames: int = 0
+    generation: int = 0
+    elite: Optional[int] = None  # the index of the last generation's elite in the population
+    owed_updates: int = 0  # step (f): the updates the last generation's population agent steps still pay for
+    owed_batch: int = 0
+    next_eval: float = math.inf  # frame marks of the schedules (inf: never)
+    next_bias: float = math.inf
+    next_print: float = math.inf
+    next_checkpoint: float = math.inf
+    checkpoint_frame: Optional[int] = None
+    eval_history: list = field(default_factory=list)
+    last_eval: float = math.nan
+
+
+def pay_owed_updates(drq: EnsembleDrQ, state: LoopState, stop: "StopRequest") -> None:
+    """Step (f): as many DrQ updates as the population played agent steps, with the dynamic batch size (Alg. 1
+    l.12-22)."""
+    while state.owed_updates and stop.signum is None:
+        drq.update(state.owed_batch)
+        state.owed_updates -= 1
+
+
+def main(args: Args) -> dict:
+    args, run = start_run(args)  # argument checks, --resume, the run folder, seeds, threads (below the ruler)
+    if run is None:
+        return evaluate_checkpoint(args)
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    rng = np.random.default_rng(args.seed)  # the EA's and the random phase's draws
+    env = make_env(args, args.seed)
+    repeat = env.action_repeat  # frames are counted in environment steps, as in the paper
+    obs_shape, act_dim = env.reset()[0].shape, env.action_low.shape[0]
+    low, high = env.action_low, env.action_high
+    learning_starts = 1000 * repeat if args.learning_starts < 0 else args.learning_starts  # DrQ: 1000 agent steps
+    pop_envs = [make_env(args, args.seed + 1 + i) for i in range(args.pop_size)]
+    eval_envs = [make_env(args, args.seed + 10_000 + j, run.video_dir if j == 0 else None)
+                 for j in range(args.eval_episodes)]
+
+    buffer = FrameStackReplayBuffer(args.buffer_size, (3, args.image_size, args.image_size), args.frame_stack,
+                                    act_dim, args.sigma_history_len, device, env.episode_frames,
+                                    writers=max(args.pop_size, 1))  # Alg. 1 l.5
+    drq = EnsembleDrQ(obs_shape, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
+    population, distill_optimizer = None, None
+    if args.pop_size:  # Alg. 1 l.4: actor heads on the shared conv trunk
+        population = Actor(args.pop_size, drq.critic.encoder.out_dim, act_dim, args.actor_hidden, low, high,
+                           args.feature_dim).to(device)
+        if args.init == "orthogonal":
+            drq_init(population)
+        distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
+    rl_policy = actor_policy(drq.actor, drq.encode, device, deterministic=False)
+    state = LoopState(next_eval=args.eval_freq or math.inf, next_bias=args.bias_eval_freq or math.inf,
+                      next_print=args.print_freq or math.inf, next_checkpoint=args.checkpoint_freq or math.inf)
+    machinery = RunMachinery(args, run, state, drq, buffer, population, distill_optimizer, rng, env, pop_envs,
+                             eval_envs, obs_shape, learning_starts, device)  # a --resume restores the state here
+
+    pay_owed_updates(drq, state, machinery.stop)  # a run resumed after a signal first pays what it still owed
+    while machinery.generation_boundary():  # log, checkpoint when due, stop on a signal; False at the budget's end
+        # ---- (a)-(d) one generation of the population, once the random phase is over
+        gen = None
+        if population is not None and state.frames >= learning_starts:
+            gen = run_generation(args, population, drq, buffer, distill_optimizer, pop_envs, rng,
+                                 math.ceil((args.total_timesteps - state.frames) / repeat), device)
+            state.elite, state.generation = gen.elites[0], state.generation + 1
+            state.frames += gen.steps * repeat
+            state.population_frames += gen.steps * repeat
+            machinery.log_generation(gen)
+            machinery.evaluate_and_report()
+
+        # ---- (e) the RL actor plays one episode, one DrQ update (batch `batch_size`) per agent step (Alg. 1 l.7-22)
+        obs, first = env.reset()[0], True
+        episode_return, episode_length, done = 0.0, 0, False
+        while not done and state.frames < args.total_timesteps and machinery.stop.signum is None:
+            if state.frames < learning_starts:  # uniform random actions before learning starts
+                action = rng.uniform(low, high, size=(1, act_dim)).astype(np.float32)[0]
+            else:
+                action = machinery.finite(rl_policy(obs[None])[0])
+            next_obs, reward, terminated, truncated, _ = env.step(action)
+            buffer.add(obs[None], next_obs[None], action[None], [reward], [terminated], [first], [-1])  # stream -1
+            state.frames, state.rl_frames, first = state.frames + repeat, state.rl_frames + repeat, False
+            episode_return, episode_length = episode_return + float(reward), episode_length + 1
+            machinery.evaluate_and_report()
+            if state.frames >= learning_starts:
+                drq.update(args.batch_size)
+            obs, done = next_obs, terminated or truncated
+        if episode_length and done:
+            machinery.log_episode(episode_return, episode_length)
+
+        # ---- (f) the updates that pay for the population's agent steps, with the dynamic batch size
+        state.owed_updates = gen.steps if gen else 0
+        state.owed_batch = dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch \
+            else args.batch_size
+        pay_owed_updates(drq, state, machinery.stop)
+    return machinery.finish()
+
+
+# ---------------------------------------------------------------- run machinery
+
+def validate_args(args: Args) -> None:
+    """Impossible settings end the run with one line that says what to do."""
+    if args.track:
+        try:
+            import wandb  # noqa: F401
+        except ImportError:
+            fail("--track needs wandb: pip install wandb (or drop --track)")
+    sizes = dict(total_timesteps=1, buffer_size=1, batch_size=1, num_q=1, critic_hidden=1, critic_layers=1,
+                 actor_hidden=1, sigma_history_len=2, episodes_per_member=1, distill_batch_size=1, eval_episodes=1,
+                 policy_frequency=1, tournament_size=1, redq_subset=1, num_elites=1, learning_starts=-1, pop_size=0,
+                 distill_steps=0, eval_freq=0, bias_eval_freq=0, threads=0, print_freq=0, checkpoint_freq=0, action_repeat=0, frame_stack=1,
+                 image_size=16, feature_dim=1, num_augmentations=1)
+    for name, least in sizes.items():
+        if getattr(args, name) < least:
+            fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; it must be at least {least}")
+    for name in ("q_fitness_prob", "teacher_elite_prob"):
+        if not 0.0 <= getattr(args, name) <= 1.0:
+            fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; a probability lies in [0, 1]")
+    if not (0.0 < args.tau <= 1.0 and 0.0 <= args.gamma <= 1.0):
+        fail(f"--tau {args.tau} must lie in (0, 1] and --gamma {args.gamma} in [0, 1]")
+    if args.max_grad_norm < 0:
+        fail(f"--max-grad-norm is {args.max_grad_norm}; use a positive norm, or 0 for no clipping")
+    if args.actor_q == "min" and args.num_q < 2:
+        fail("--actor-q min needs an ensemble: use --num-q 2 or more")
+    if args.num_q < 2 and args.backup != "mean":
+        fail(f"--backup {args.backup} needs an ensemble: use --num-q 2 or more (or --backup mean with one critic)")
+    if args.backup == "redq" and args.redq_subset > args.num_q:
+        fail(f"--backup redq draws --redq-subset {args.redq_subset} of --num-q {args.num_q} critics: raise --num-q")
+    if 0 < args.pop_size <= args.num_elites:
+        fail(f"--pop-size {args.pop_size} with --num-elites {args.num_elites} leaves no student for --mutation "
+             f"{args.mutation}: use --pop-size {args.num_elites + 1} or more, or --pop-size 0 for plain DrQ")
+
+
+# Flags renamed so that a name says one thing (alpha is the temperature alone; "var" was a backup, a spread and a
+# threshold): an old spelling is a one-line error that names the new one; old checkpoints resume under the new names.
+RENAMED_FLAGS = {"--alpha-hi": "--penalty-exponent-hi", "--alpha-lo": "--penalty-exponent-lo",
+                 "--var-threshold": "--truncation-threshold", "--var-history": "--sigma-history-len"}
+RENAMED_VALUES = {("--backup", "var"): "nt", ("--spread", "var"): "variance"}
+
+
+def refuse_renamed_flags(argv: list) -> list:
+    for i, arg in enumerate(argv):
+        flag, _, value = arg.partition("=")
+        if flag in RENAMED_FLAGS:
+            fail(f"{flag} is now {RENAMED_FLAGS[flag]}")
+        value = value or (argv[i + 1] if i + 1 < len(argv) else "")
+        if (flag, value) in RENAMED_VALUES:
+            fail(f"{flag} {value} is now {flag} {RENAMED_VALUES[flag, value]}")
+    return argv
+
+
+def renamed_args(saved: dict) -> dict:
+    """A checkpoint's arguments under today's names."""
+    out = {RENAMED_FLAGS.get("--" + k.replace("_", "-"), "--" + k)[2:].replace("-", "_"): v for k, v in saved.items()}
+    for (flag, old), new in RENAMED_VALUES.items():
+        if out.get(flag[2:]) == old:
+            out[flag[2:]] = new
+    return out
+
+
+def fail(message: str) -> None:
+    sys.exit(f"{os.path.basename(sys.argv[0]) or 'erltd'}: error: {message}")
+
+
+def keep_freed_memory_in_the_heap() -> None:
+    """glibc hands freed blocks over 128 KB back to the OS and page-faults them in again at the next allocation; the
+    critics' [K, batch, hidden] activations pay that on every update (measured on the state script's K = 4, batch-256
+    CPU update, 12.3 to 8.9 ms: README, Speed; not measured here). No-op where the C library is not glibc."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-3, 256 << 20)  # M_MMAP_THRESHOLD
+        libc.mallopt(-1, 512 << 20)  # M_TRIM_THRESHOLD
+    except (OSError, AttributeError):
+        pass
+
+
+def gl_failure(error: Exception) -> str:
+    return (f"cannot render with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r} ({type(error).__name__}: {error}); "
+            f"install Mesa (apt-get install libegl1 libgl1, or libosmesa6 for osmesa) and set MUJOCO_GL=egl or osmesa")
+
+
+def import_suite():
+    """dm_control's suite, or a one-line error: it is missing, or MUJOCO_GL names no usable OpenGL."""
+    try:
+        from dm_control import suite
+    except ImportError as error:
+        fail(f"erltd_drq_pixels.py needs dm_control ({error}); pip install -r requirements.txt")
+    except Exception as error:  # dm_control checks MUJOCO_GL and loads OpenGL when it is imported
+        fail(gl_failure(error))
+    return suite
+
+
+def parse_env_id(env_id: str):
+    """`domain-task` -> (domain, task), with a one-line error that lists the valid ones."""
+    suite = import_suite()
+    domain, _, task = env_id.partition("-")
+    domains = sorted({d for d, _ in suite.ALL_TASKS})
+    if domain not in domains:
+        fail(f"unknown DMC domain {domain!r} in --env-id {env_id}; domains: {', '.join(domains)}")
+    tasks = sorted(t for d, t in suite.ALL_TASKS if d == domain)
+    if task not in tasks:
+        fail(f"unknown task {task!r} for domain {domain} in --env-id {env_id}; tasks: {', '.join(tasks)}")
+    return domain, task
+
+
+def make_env(args: Args, seed: int, video_dir: Optional[str] = None, extra_agent_steps: int = 0) -> DMCPixels:
+    try:
+        env = DMCPixels(args.env_id, seed, args.action_repeat, args.frame_stack, args.image_size, args.fast_render,
+                        extra_agent_steps)
+        env.reset()
+    except Exception as error:  # no usable OpenGL: say what to set or install, not a trace from inside mujoco
+        if any(word in f"{type(error).__name__} {error}".lower() for word in ("gl", "render", "display", "context")):
+            fail(gl_failure(error))
+        raise
+    if video_dir:
+        env = VideoRecorder(env, video_dir)
+    return env
+
+
+class VideoRecorder:
+    """Writes every episode of the wrapped env as an mp4 of the frames the agent sees (imageio)."""
+
+    def __init__(self, env: DMCPixels, folder: str):
+        self.env, self.folder, self.episode, self.images = env, folder, 0, []
+        os.makedirs(folder, exist_ok=True)
+
+    def reset(self):
+        obs, info = self.env.reset()
+        self.images = [obs[-3:].transpose(1, 2, 0)]
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.images.append(obs[-3:].transpose(1, 2, 0))
+        if terminated or truncated:
+            import imageio
+
+            imageio.mimsave(os.path.join(self.folder, f"eval-episode-{self.episode}.mp4"), self.images, fps=30)
+            self.episode += 1
+        return obs, reward, terminated, truncated, info
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+
+# ---- checkpoints: models, training state, resume
 SCRIPT = "erltd_drq_pixels.py"
 RESUME_SAFE_FLAGS = ("total_timesteps", "threads", "print_freq", "checkpoint_freq", "save_model", "track",
                      "wandb_project_name", "wandb_entity")
@@ -1091,10 +1327,6 @@ def model_state(drq: EnsembleDrQ, population: Optional[Actor], elite, obs_shape,
             "population": None if population is None else population.state_dict()}
 
 
-def save_checkpoint(path, drq: EnsembleDrQ, population: Optional[Actor], elite, obs_shape, act_dim, args: Args):
-    write_checkpoint(path, model_state(drq, population, elite, obs_shape, act_dim, args))
-
-
 def task_random(env) -> np.random.RandomState:
     """The DMC task's own random state (episode initialisation), under any wrapper."""
     while not isinstance(env, DMCPixels):
@@ -1130,9 +1362,9 @@ def resumed_args(given: Args) -> tuple:
     other flag given with a value that differs from the run's is an error. Returns (args, checkpoint, its path)."""
     path = os.path.join(given.resume, "checkpoint.pt") if os.path.isdir(given.resume) else given.resume
     ckpt = read_checkpoint(path, "--resume")
-    if "counters" not in ckpt:
+    if "loop" not in ckpt and "counters" not in ckpt:
         fail(f"--resume {path} is a --save-model file (weights only); resume from a run's checkpoint.pt")
-    defaults, saved = asdict(Args()), {**asdict(Args()), **ckpt["args"]}
+    defaults, saved = asdict(Args()), {**asdict(Args()), **renamed_args(ckpt["args"])}
     for name, value in asdict(given).items():
         if name not in RESUME_SAFE_FLAGS + ("resume", "exp_name") and value != defaults[name] and value != saved[name]:
             fail(f"--resume: --{name.replace('_', '-')} {value} differs from the run's {saved[name]}; when resuming "
@@ -1208,60 +1440,6 @@ def evaluate_checkpoint(args: Args) -> dict:
     return result
 
 
-# ---------------------------------------------------------------- one generation of the population
-@dataclass
-class Generation:
-    """What one generation did, for logging and for the tests of its wiring (`steps`: agent steps played)."""
-    steps: int
-    returns: list
-    fitness: np.ndarray
-    q_fitness: bool
-    elites: list
-    survivors: list
-    replaced: list
-    sources: list
-    students: list
-    teacher_is_elite: np.ndarray
-    distill_loss_first: Optional[torch.Tensor]
-    distill_loss_last: Optional[torch.Tensor]
-    mutation_size: torch.Tensor
-
-
-def run_generation(args: Args, population: Actor, drq: EnsembleDrQ, buffer: FrameStackReplayBuffer,
-                   distill_optimizer: PerMemberAdam, pop_envs, rng: np.random.Generator, step_budget: int,
-                   device) -> Generation:
-    """Steps (a)-(d) of one generation; the caller counts its frames (agent steps times the action repeat) and
-    pays its agent steps in DrQ updates (step (f))."""
-    # (a) every member plays its episodes with sampled actions; their frames go into the shared buffer (l.7-11)
-    member_policy = actor_policy(population, drq.encode, device, deterministic=False, one_member_per_env=True)
-    returns, steps, rows = play_episodes(pop_envs, member_policy, args.episodes_per_member, step_budget, buffer)
-    # (b) fitness: mean return, plus (with probability q_fitness_prob) the mean ensemble Q of the member's (s, a),
-    # the paper's "both evaluation methods simultaneously" (Alg. 1 l.23)
-    fitness = np.array([np.mean(r) for r in returns])
-    q_fitness = bool(rng.random() < args.q_fitness_prob)
-    if q_fitness:
-        with torch.no_grad():
-            for member, member_rows in enumerate(rows):
-                if member_rows:
-                    q = torch.cat([drq.critic(buffer.stacked(buffer.obs_frames[chunk.cpu()]), buffer.actions[chunk])
-                                   for chunk in torch.stack(member_rows).split(256)], 1)
-                    fitness[member] += float(q.mean())
-    # (c) rank, keep the elites, tournament selection, refill with copies of elite and RL actor (l.24-25)
-    elites, survivors, replaced = select_next_generation(fitness, args.num_elites, args.tournament_size, rng)
-    sources = refill_population(population, drq.actor, elites, replaced, distill_optimizer)
-    # (d) distillation mutation of every member except the elites (l.26): teacher = elite w.p. teacher_elite_prob
-    students = survivors + replaced
-    teacher_is_elite = rng.random(len(students)) < args.teacher_elite_prob
-    first_loss = last_loss = None
-    if args.mutation != "gaussian":
-        first_loss, last_loss = distill(population, students, teacher_is_elite, elites[0], drq.actor, buffer,
-                                        distill_optimizer, args.distill_steps, args.distill_batch_size, drq.encode,
-                                        args.distill_noise)
-    mutation_size = mutate(population, students, args.mutation, args.mutation_scale)
-    return Generation(steps, returns, fitness, q_fitness, elites, survivors, replaced, sources, students,
-                      teacher_is_elite, first_loss, last_loss, mutation_size)
-
-
 def log_generation(writer: SummaryWriter, gen: Generation, generation: int, global_step: int) -> dict:
     scalars = {"ea/fitness_max": gen.fitness.max(), "ea/fitness_mean": gen.fitness.mean(),
                "ea/return_max": max(np.mean(r) for r in gen.returns), "ea/q_fitness": gen.q_fitness,
@@ -1324,16 +1502,23 @@ def unique_run_name(log_dir: str, base: str) -> str:
     fail(f"cannot find a free run name {base}-N under --log-dir {log_dir}")
 
 
-# ---------------------------------------------------------------- training loop
-COUNTERS = ("global_step", "rl_frames", "pop_frames_total", "generation", "elite", "owed_updates", "owed_batch",
-            "next_eval", "next_bias", "next_print", "next_checkpoint", "checkpoint_step", "eval_history", "last_eval")
+@dataclass
+class Run:
+    """Where a run lives: its name and folder, its checkpoint's path, and the checkpoint it resumes (or None)."""
+    name: str
+    dir: str
+    checkpoint_path: str
+    ckpt: Optional[dict]
+    video_dir: Optional[str]
 
 
-def main(args: Args) -> dict:
+def start_run(args: Args):
+    """Argument checks, --resume (the checkpoint's arguments and run folder) or a new run's own folder, seeds,
+    determinism and threads. Returns (args, Run), or (args, None) for --evaluate-checkpoint."""
     validate_args(args)
     parse_env_id(args.env_id)
     if args.evaluate_checkpoint:
-        return evaluate_checkpoint(args)
+        return args, None
     ckpt = None
     if args.resume:  # the checkpoint's arguments and run folder
         args, ckpt, checkpoint_path = resumed_args(args)
@@ -1352,207 +1537,195 @@ def main(args: Args) -> dict:
     if args.threads:
         torch.set_num_threads(args.threads)
     keep_freed_memory_in_the_heap()
-    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-    rng = np.random.default_rng(args.seed)  # the EA's and the random phase's draws
-    bias_generator = torch.Generator(device=device).manual_seed(args.seed + 20_000)  # diagnostics: not training's
+    return args, Run(run_name, run_dir, checkpoint_path, ckpt, f"videos/{run_name}" if args.capture_video else None)
 
-    env = make_env(args, args.seed)
-    repeat = env.action_repeat  # frames are counted in environment steps, as in the paper
-    obs_shape, act_dim = env.reset()[0].shape, env.action_low.shape[0]
-    low, high = env.action_low, env.action_high
-    learning_starts = 1000 * repeat if args.learning_starts < 0 else args.learning_starts
-    if learning_starts >= args.total_timesteps:
-        print(f"note: --learning-starts {learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
-              f"plays random actions only (one update at most, at its last frame)", flush=True)
-    pop_envs = [make_env(args, args.seed + 1 + i) for i in range(args.pop_size)]
-    video_dir = f"videos/{run_name}" if args.capture_video else None
-    eval_envs = [make_env(args, args.seed + 10_000 + j, video_dir if j == 0 else None)
-                 for j in range(args.eval_episodes)]
-    bias_tail = math.ceil(math.log(0.01) / math.log(args.gamma)) if 0 < args.gamma < 1 else 0  # gamma^tail = 1%
-    bias_env = make_env(args, args.seed + 20_000, extra_agent_steps=bias_tail) if args.bias_eval_freq else None
-    all_envs = [env, *pop_envs, *eval_envs] + ([bias_env] if bias_env else [])
 
-    buffer = FrameStackReplayBuffer(args.buffer_size, (3, args.image_size, args.image_size), args.frame_stack,
-                                    act_dim, args.var_history, device, env.episode_frames,
-                                    writers=max(args.pop_size, 1))  # Alg. 1 l.5
-    print(f"replay buffer: {buffer.nbytes():,} bytes ({buffer.nbytes() / 2 ** 30:.2f} GiB) for {args.buffer_size} "
-          f"transitions ({buffer.frame_capacity} frames); action repeat {repeat}", flush=True)
-    drq = EnsembleDrQ(obs_shape, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
-    encode = drq.encode
-    population, distill_optimizer, elite = None, None, None
-    if args.pop_size:  # Alg. 1 l.4: actor heads on the shared conv trunk
-        population = Actor(args.pop_size, drq.critic.encoder.out_dim, act_dim, args.actor_hidden, low, high,
-                           args.feature_dim).to(device)
-        if args.init == "orthogonal":
-            drq_init(population)
-        distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
-    rl_policy = actor_policy(drq.actor, encode, device, deterministic=False)
+def progress_line(frames: int, total: int, last_eval: float, learning_mark, boundary_mark) -> str:
+    """The progress line. Its rate and ETA count the learning phase from its first generation boundary to the last
+    one, (frames, seconds) marks: the population's frames are played fast and paid for by the updates after the
+    generation, so a rate taken inside a generation swings with where in it the line lands."""
+    if learning_mark is None:
+        rate, eta = "random phase", "after the random phase"
+    elif boundary_mark[0] <= learning_mark[0]:
+        rate, eta = "learning", "after the first learning generation"
+    else:
+        per_second = (boundary_mark[0] - learning_mark[0]) / max(boundary_mark[1] - learning_mark[1], 1e-9)
+        seconds = (total - frames) / per_second
+        rate = f"{per_second:.0f} frames/s"
+        eta = f"{int(seconds // 3600)}h{int(seconds % 3600 // 60):02d}m{int(seconds % 60):02d}s"
+    return f"frames {frames}/{total} | {rate} | last eval {last_eval:.1f} | ETA {eta}"
 
-    global_step, rl_frames, pop_frames_total, generation, elite, owed_updates, owed_batch = 0, 0, 0, 0, None, 0, 0
-    next_eval, next_bias, next_print = args.eval_freq or math.inf, args.bias_eval_freq or math.inf, args.print_freq or math.inf
-    next_checkpoint, checkpoint_step, eval_history, last_eval = args.checkpoint_freq or math.inf, None, [], math.nan
-    if ckpt is not None:  # --resume: every piece of the training state as it was at the checkpoint
-        drq.load_state_dict(ckpt["drq"])
-        buffer.load_state_dict(ckpt["buffer"])
-        if population is not None:
-            population.load_state_dict(ckpt["population"])
-            distill_optimizer.load_state_dict(ckpt["distill_optimizer"])
-        set_random_states(ckpt["random_states"], rng, bias_generator, all_envs)
-        (global_step, rl_frames, pop_frames_total, generation, elite, owed_updates, owed_batch, next_eval, next_bias,
-         next_print, next_checkpoint, checkpoint_step, eval_history, last_eval) = (
-            {"next_bias": next_bias, **ckpt["counters"]}[k] for k in COUNTERS)
-        print(f"resumed {run_name} at frame {global_step}", flush=True)
-    os.makedirs(run_dir, exist_ok=True)
-    tracking = start_tracking(args, run_name, run_dir)
-    writer = SummaryWriter(run_dir, purge_step=global_step if ckpt is not None else None)  # no duplicate steps
-    if ckpt is None:
-        writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
-        writer.add_scalar("charts/buffer_bytes", buffer.nbytes(), 0)
-    start_time, start_step = time.time(), global_step  # frames/s of this process's frames (a resumed run's too)
-    learning_start_time, learning_start_step, last_print = None, None, (global_step, time.time())
 
-    def evaluate_and_report(final: bool = False) -> None:
-        """Evaluation, Q bias and the progress line, whichever is due at `global_step` (all of them at the end)."""
-        nonlocal next_eval, next_bias, next_print, learning_start_time, learning_start_step, last_eval, last_print
-        if learning_start_time is None and global_step >= learning_starts:
-            learning_start_time, learning_start_step = time.time(), global_step
-        if global_step >= next_eval or (final and (not eval_history or eval_history[-1]["frames"] != global_step)):
-            record = {"frames": global_step, "rl_return": evaluate(drq.actor, encode, eval_envs, device)}
-            if elite is not None:
-                record["elite_return"] = evaluate(population, encode, eval_envs, device, members=[elite])
-                writer.add_scalar("eval/elite_return", record["elite_return"], global_step)
-                writer.add_scalar("eval/elite_beats_rl", float(record["elite_return"] > record["rl_return"]),
-                                  global_step)
-            record["return"] = last_eval = max(record["rl_return"], record.get("elite_return", -math.inf))
-            writer.add_scalar("eval/rl_return", record["rl_return"], global_step)
-            writer.add_scalar("eval/return", record["return"], global_step)  # the max, as ERL-Re2 reports
-            eval_history.append(record)
-            while next_eval <= global_step:
-                next_eval += args.eval_freq
-        if global_step >= next_bias and buffer.size >= learning_starts // repeat:
-            bias = q_bias(drq.actor, drq.critic, encode, bias_env, args.gamma, device, bias_generator,
-                          keep=env.episode_frames)
-            if bias is not None:
-                writer.add_scalar("q/bias", bias[0], global_step)
-                writer.add_scalar("q/normalized_bias", bias[1], global_step)
-            while next_bias <= global_step:
-                next_bias += args.bias_eval_freq
-        if global_step >= next_print:  # ETA from the learning phase's speed: the random phase is much faster
-            if learning_start_time is None:
-                eta = "after the random phase"
-            elif global_step == learning_start_step:  # the learning phase (or the resumed process) just began
-                eta = "on the next line"
-            else:
-                seconds = (args.total_timesteps - global_step) * (time.time() - learning_start_time) / (
-                    global_step - learning_start_step)
-                eta = f"{int(seconds // 3600)}h{int(seconds % 3600 // 60):02d}m{int(seconds % 60):02d}s"
-            fps = (global_step - last_print[0]) / max(time.time() - last_print[1], 1e-9)  # since the previous line
-            last_print = (global_step, time.time())
-            print(f"frames {global_step}/{args.total_timesteps} | {fps:.0f} frames/s | last eval {last_eval:.1f} | "
-                  f"ETA {eta}", flush=True)
-            while next_print <= global_step:
-                next_print += args.print_freq
+LEGACY_COUNTERS = {"global_step": "frames", "pop_frames_total": "population_frames",
+                   "checkpoint_step": "checkpoint_frame"}  # the loop's names in checkpoints written before LoopState
 
-    stop = StopRequest()
-    while True:
-        # ---- (f) the updates that the last generation's agent steps pay for, with the dynamic batch size. At the
-        # top of the loop, so that a run resumed from a checkpoint written on a signal pays what it still owed.
-        while owed_updates and stop.signum is None:
-            drq.update(owed_batch)
-            owed_updates -= 1
+
+class RunMachinery:
+    """Everything around the algorithm's loop: TensorBoard and wandb, the evaluation, Q-bias and progress schedules,
+    the NaN guard, signals, checkpoints and --resume, and the final summary."""
+
+    def __init__(self, args: Args, run: Run, state: LoopState, drq: EnsembleDrQ, buffer: FrameStackReplayBuffer,
+                 population: Optional[Actor], distill_optimizer: Optional[PerMemberAdam], rng: np.random.Generator,
+                 env, pop_envs, eval_envs, obs_shape, learning_starts: int, device):
+        self.args, self.run, self.state, self.drq, self.buffer, self.device = args, run, state, drq, buffer, device
+        self.population, self.distill_optimizer = population, distill_optimizer
+        self.rng, self.eval_envs = rng, eval_envs
+        self.obs_shape, self.act_dim = obs_shape, env.action_low.shape[0]
+        self.learning_starts, self.repeat, self.episode_frames = learning_starts, env.action_repeat, env.episode_frames
+        if learning_starts >= args.total_timesteps:
+            print(f"note: --learning-starts {learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
+                  f"plays random actions only (one update at most, at its last frame)", flush=True)
+        print(f"replay buffer: {buffer.nbytes():,} bytes ({buffer.nbytes() / 2 ** 30:.2f} GiB) for {args.buffer_size} "
+              f"transitions ({buffer.frame_capacity} frames); action repeat {self.repeat}", flush=True)
+        self.bias_generator = torch.Generator(device=device).manual_seed(args.seed + 20_000)  # not training's
+        bias_tail = math.ceil(math.log(0.01) / math.log(args.gamma)) if 0 < args.gamma < 1 else 0  # gamma^tail = 1%
+        self.bias_env = make_env(args, args.seed + 20_000, extra_agent_steps=bias_tail) if args.bias_eval_freq \
+            else None
+        self.all_envs = [env, *pop_envs, *eval_envs] + ([self.bias_env] if self.bias_env else [])
+        if run.ckpt is not None:  # --resume: every piece of the training state as it was at the checkpoint
+            self.restore(run.ckpt)
+            print(f"resumed {run.name} at frame {state.frames}", flush=True)
+        os.makedirs(run.dir, exist_ok=True)
+        self.tracking = start_tracking(args, run.name, run.dir)
+        self.writer = SummaryWriter(run.dir, purge_step=state.frames if run.ckpt is not None else None)  # no duplicates
+        if run.ckpt is None:
+            self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(
+                f"|{k}|{v}|" for k, v in vars(args).items()))
+            self.writer.add_scalar("charts/buffer_bytes", buffer.nbytes(), 0)
+        self.start = (state.frames, time.time())  # frames/s of this process's frames (a resumed run's too)
+        self.learning_start = None  # (frames, seconds) at the first frame of the learning phase: learning_sps
+        self.learning_mark, self.boundary_mark = None, None  # generation boundaries of the learning phase: progress
+        self.stop = StopRequest()
+
+    def models(self) -> dict:
+        return model_state(self.drq, self.population, self.state.elite, self.obs_shape, self.act_dim, self.args)
+
+    def restore(self, ckpt: dict) -> None:
+        self.drq.load_state_dict(ckpt["drq"])
+        self.buffer.load_state_dict(ckpt["buffer"])
+        if self.population is not None:
+            self.population.load_state_dict(ckpt["population"])
+            self.distill_optimizer.load_state_dict(ckpt["distill_optimizer"])
+        set_random_states(ckpt["random_states"], self.rng, self.bias_generator, self.all_envs)
+        loop = ckpt.get("loop") or {LEGACY_COUNTERS.get(k, k): v for k, v in ckpt["counters"].items()}
+        for name, value in loop.items():
+            setattr(self.state, name, value)
+
+    def save(self) -> None:
+        write_checkpoint(self.run.checkpoint_path, {
+            **self.models(), "loop": asdict(self.state), "drq": self.drq.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "random_states": random_states(self.rng, self.bias_generator, self.all_envs),
+            "distill_optimizer": None if self.population is None else self.distill_optimizer.state_dict()})
+        print(f"checkpoint at frame {self.state.frames}: {self.run.checkpoint_path} "
+              f"({os.path.getsize(self.run.checkpoint_path):,} bytes)", flush=True)
+
+    def guard(self, scalars: dict) -> None:
+        stop_if_not_finite(scalars, self.state.frames, self.run.checkpoint_path, self.state.checkpoint_frame)
+
+    def finite(self, action: np.ndarray) -> np.ndarray:
+        """Diverged weights: name the loss before the physics breaks on a non-finite action."""
+        if not np.isfinite(action).all():
+            self.guard(self.drq.pop_stats())
+        return action
+
+    def log_generation(self, gen: Generation) -> None:
+        self.guard(log_generation(self.writer, gen, self.state.generation, self.state.frames))
+
+    def log_episode(self, episode_return: float, episode_length: int) -> None:
+        self.writer.add_scalar("charts/episodic_return", episode_return, self.state.frames)
+        self.writer.add_scalar("charts/episodic_length", episode_length, self.state.frames)
+
+    def generation_boundary(self) -> bool:
+        """Between generations, no episode half played: log the updates, checkpoint when due, when asked to stop or
+        at the end (so that a larger --total-timesteps can extend the run), exit on a signal. False at the end."""
+        args, state, drq, writer = self.args, self.state, self.drq, self.writer
         if drq.stats:
             stats = drq.pop_stats()
             for key, value in stats.items():
-                writer.add_scalar(key, value, global_step)
-            if population is not None:  # the batch of the updates that paid for the population's frames
-                writer.add_scalar("charts/dynamic_batch_size", owed_batch, global_step)
-            stop_if_not_finite(stats, global_step, checkpoint_path, checkpoint_step)
-        if global_step > start_step:
-            writer.add_scalar("charts/SPS", int((global_step - start_step) / (time.time() - start_time)), global_step)
-
-        # ---- a generation boundary, no episode half played: checkpoint when due, asked to stop, or at the end (so
-        # that a larger --total-timesteps can extend the run), then stop or end
-        at_end = global_step >= args.total_timesteps and args.checkpoint_freq > 0
-        if stop.signum is not None or next_checkpoint <= global_step or at_end:
-            while next_checkpoint <= global_step:
-                next_checkpoint += args.checkpoint_freq
-            checkpoint_step = global_step
-            counters = dict(zip(COUNTERS, (global_step, rl_frames, pop_frames_total, generation, elite, owed_updates,
-                                           owed_batch, next_eval, next_bias, next_print, next_checkpoint,
-                                           checkpoint_step, eval_history, last_eval)))
-            write_checkpoint(checkpoint_path, {
-                **model_state(drq, population, elite, obs_shape, act_dim, args), "counters": counters,
-                "drq": drq.state_dict(), "buffer": buffer.state_dict(), "random_states": random_states(rng, bias_generator, all_envs),
-                "distill_optimizer": None if population is None else distill_optimizer.state_dict()})
-            print(f"checkpoint at frame {global_step}: {checkpoint_path} ({os.path.getsize(checkpoint_path):,} bytes)",
-                  flush=True)
-        if stop.signum is not None:
-            print(f"interrupted at frame {global_step}; resume with: python {SCRIPT} --resume {run_dir}",
+                writer.add_scalar(key, value, state.frames)
+            if self.population is not None:  # the batch of the updates that paid for the population's frames
+                writer.add_scalar("charts/dynamic_batch_size", state.owed_batch, state.frames)
+            self.guard(stats)
+        if state.frames > self.start[0]:
+            writer.add_scalar("charts/SPS", int((state.frames - self.start[0]) / (time.time() - self.start[1])),
+                              state.frames)
+        self.boundary_mark = (state.frames, time.time())
+        if self.learning_mark is None and state.frames >= self.learning_starts:
+            self.learning_mark = self.boundary_mark
+        at_end = state.frames >= args.total_timesteps and args.checkpoint_freq > 0
+        if self.stop.signum is not None or state.next_checkpoint <= state.frames or at_end:
+            while state.next_checkpoint <= state.frames:
+                state.next_checkpoint += args.checkpoint_freq
+            state.checkpoint_frame = state.frames
+            self.save()
+        if self.stop.signum is not None:
+            print(f"interrupted at frame {state.frames}; resume with: python {SCRIPT} --resume {self.run.dir}",
                   file=sys.stderr, flush=True)
             writer.close()
-            finish_tracking(tracking, None)
-            stop.restore()
-            sys.exit(128 + stop.signum)
-        if global_step >= args.total_timesteps:
-            break
+            finish_tracking(self.tracking, None)
+            self.stop.restore()
+            sys.exit(128 + self.stop.signum)
+        return state.frames < args.total_timesteps
 
-        # ---- (a)-(d) one generation of the population, once the random phase is over
-        pop_steps = 0
-        if population is not None and global_step >= learning_starts:
-            gen = run_generation(args, population, drq, buffer, distill_optimizer, pop_envs, rng,
-                                 math.ceil((args.total_timesteps - global_step) / repeat), device)
-            elite, pop_steps, generation = gen.elites[0], gen.steps, generation + 1
-            global_step, pop_frames_total = global_step + gen.steps * repeat, pop_frames_total + gen.steps * repeat
-            stop_if_not_finite(log_generation(writer, gen, generation, global_step), global_step, checkpoint_path,
-                               checkpoint_step)
-            evaluate_and_report()
+    def evaluate_and_report(self, final: bool = False) -> None:
+        """Evaluation, Q bias and the progress line, whichever is due at this frame (all of them at the end)."""
+        args, state, writer, drq, population = self.args, self.state, self.writer, self.drq, self.population
+        if self.learning_start is None and state.frames >= self.learning_starts:
+            self.learning_start = (state.frames, time.time())
+        if state.frames >= state.next_eval or (final and (not state.eval_history
+                                                          or state.eval_history[-1]["frames"] != state.frames)):
+            record = {"frames": state.frames, "rl_return": evaluate(drq.actor, drq.encode, self.eval_envs, self.device)}
+            if state.elite is not None:
+                record["elite_return"] = evaluate(population, drq.encode, self.eval_envs, self.device,
+                                                  members=[state.elite])
+                writer.add_scalar("eval/elite_return", record["elite_return"], state.frames)
+                writer.add_scalar("eval/elite_beats_rl", float(record["elite_return"] > record["rl_return"]),
+                                  state.frames)
+            record["return"] = state.last_eval = max(record["rl_return"], record.get("elite_return", -math.inf))
+            writer.add_scalar("eval/rl_return", record["rl_return"], state.frames)
+            writer.add_scalar("eval/return", record["return"], state.frames)  # the max, as ERL-Re2 reports
+            state.eval_history.append(record)
+            while state.next_eval <= state.frames:
+                state.next_eval += args.eval_freq
+        if state.frames >= state.next_bias and self.buffer.size >= self.learning_starts // self.repeat:
+            bias = q_bias(drq.actor, drq.critic, drq.encode, self.bias_env, args.gamma, self.device,
+                          self.bias_generator, keep=self.episode_frames)
+            if bias is not None:
+                writer.add_scalar("q/bias", bias[0], state.frames)
+                writer.add_scalar("q/normalized_bias", bias[1], state.frames)
+            while state.next_bias <= state.frames:
+                state.next_bias += args.bias_eval_freq
+        if state.frames >= state.next_print:
+            print(progress_line(state.frames, args.total_timesteps, state.last_eval, self.learning_mark,
+                                self.boundary_mark), flush=True)
+            while state.next_print <= state.frames:
+                state.next_print += args.print_freq
 
-        # ---- (e) the RL actor plays one episode, one DrQ update (batch `batch_size`) per agent step (Alg. 1 l.7-22)
-        obs, first = env.reset()[0], True
-        episode_return, episode_length, done = 0.0, 0, False
-        while not done and global_step < args.total_timesteps and stop.signum is None:
-            if global_step < learning_starts:  # uniform random actions before learning starts
-                action = rng.uniform(low, high, size=(1, act_dim)).astype(np.float32)[0]
-            else:
-                action = rl_policy(obs[None])[0]
-                if not np.isfinite(action).all():  # diverged weights: name the loss before the physics breaks on it
-                    stop_if_not_finite(drq.pop_stats(), global_step, checkpoint_path, checkpoint_step)
-            next_obs, reward, terminated, truncated, _ = env.step(action)
-            buffer.add(obs[None], next_obs[None], action[None], [reward], [terminated], [first], [-1])  # stream -1
-            global_step, rl_frames, first = global_step + repeat, rl_frames + repeat, False
-            episode_return, episode_length = episode_return + float(reward), episode_length + 1
-            evaluate_and_report()
-            if global_step >= learning_starts:
-                drq.update(args.batch_size)
-            obs, done = next_obs, terminated or truncated
-        if episode_length and done:
-            writer.add_scalar("charts/episodic_return", episode_return, global_step)
-            writer.add_scalar("charts/episodic_length", episode_length, global_step)
-        owed_updates = pop_steps  # paid at the top of the loop, step (f)
-        owed_batch = dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch \
-            else args.batch_size
-
-    stop.restore()
-    learning_sps = None
-    if learning_start_time is not None and global_step > learning_start_step:
-        learning_sps = (global_step - learning_start_step) / (time.time() - learning_start_time)
-    evaluate_and_report(final=True)
-    summary = {"frames": global_step, "rl_frames": rl_frames, "population_frames": pop_frames_total,
-               "generations": generation, "updates": drq.num_updates, "learning_sps": learning_sps,
-               "final_return": last_eval, "eval_history": eval_history, "run_name": run_name,
-               "action_repeat": repeat, "buffer_bytes": buffer.nbytes()}
-    if args.save_model:
-        path = os.path.join(run_dir, "erltd.pt")
-        save_checkpoint(path, drq, population, elite, obs_shape, act_dim, args)
-        summary["model_path"] = path
-        print(f"model saved to {path}")
-    print("summary " + json.dumps(strict_json(summary), allow_nan=False), flush=True)
-    for e in all_envs:
-        e.close()
-    writer.close()
-    finish_tracking(tracking, video_dir)
-    return summary
+    def finish(self) -> dict:
+        """The final evaluation, the model (--save-model) and the summary line; closes everything."""
+        state, args = self.state, self.args
+        self.stop.restore()
+        learning_sps = None
+        if self.learning_start is not None and state.frames > self.learning_start[0]:
+            learning_sps = (state.frames - self.learning_start[0]) / (time.time() - self.learning_start[1])
+        self.evaluate_and_report(final=True)
+        summary = {"frames": state.frames, "rl_frames": state.rl_frames, "population_frames": state.population_frames,
+                   "generations": state.generation, "updates": self.drq.num_updates, "learning_sps": learning_sps,
+                   "final_return": state.last_eval, "eval_history": state.eval_history, "run_name": self.run.name,
+                   "action_repeat": self.repeat, "buffer_bytes": self.buffer.nbytes()}
+        if args.save_model:
+            path = os.path.join(self.run.dir, "erltd.pt")
+            write_checkpoint(path, self.models())
+            summary["model_path"] = path
+            print(f"model saved to {path}")
+        print("summary " + json.dumps(strict_json(summary), allow_nan=False), flush=True)
+        for e in self.all_envs:
+            e.close()
+        self.writer.close()
+        finish_tracking(self.tracking, self.run.video_dir)
+        return summary
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(tyro.cli(Args, args=refuse_renamed_flags(sys.argv[1:])))

@@ -35,7 +35,7 @@ def main():
     config, obs_dim, act_dim, cpu = erl.Args(), args.obs_dim, args.act_dim, torch.device("cpu")
     low, high = -np.ones(act_dim), np.ones(act_dim)
     for filled in args.filled:
-        buffer = erl.ReplayBuffer(max(config.buffer_size, filled), obs_dim, act_dim, config.var_history, cpu)
+        buffer = erl.ReplayBuffer(max(config.buffer_size, filled), obs_dim, act_dim, config.sigma_history_len, cpu)
         buffer.add(np.random.randn(filled, obs_dim), np.random.randn(filled, obs_dim),
                    np.random.randn(filled, act_dim), np.random.randn(filled), np.zeros(filled))
         sac = erl.EnsembleSAC(obs_dim, act_dim, low, high, config, buffer, cpu)
@@ -62,7 +62,7 @@ def pixel_cost(filled_counts):
     obs_shape = (3 * config.frame_stack, config.image_size, config.image_size)
     for filled in filled_counts:
         buffer = pixels.FrameStackReplayBuffer(filled, (3, config.image_size, config.image_size), config.frame_stack,
-                                               act_dim, config.var_history, cpu, episode_frames=125)
+                                               act_dim, config.sigma_history_len, cpu, episode_frames=125)
         buffer.frames.random_(0, 256)  # every frame and transition in use, as after `filled` stored transitions
         buffer.obs_frames.random_(0, buffer.frame_capacity)
         buffer.next_obs_frames.random_(0, buffer.frame_capacity)

@@ -23,7 +23,7 @@ import erltd_continuous as erl  # noqa: E402
 def learner(compile_: bool, bucket=32, obs_dim=11, act_dim=3, filled=50_000):
     torch.manual_seed(0)
     args = erl.Args(critic_hidden=256, critic_layers=2, compile=compile_, compile_bucket=bucket)
-    buffer = erl.ReplayBuffer(1_000_000, obs_dim, act_dim, args.var_history, torch.device("cpu"))
+    buffer = erl.ReplayBuffer(1_000_000, obs_dim, act_dim, args.sigma_history_len, torch.device("cpu"))
     rng = np.random.default_rng(0)
     buffer.add(rng.normal(size=(filled, obs_dim)), rng.normal(size=(filled, obs_dim)),
                rng.uniform(-1, 1, (filled, act_dim)), rng.normal(size=filled), np.zeros(filled))

@@ -176,7 +176,7 @@ def state_learner(device):
     data = np.random.default_rng(0)
     obs_dim, act_dim = 11, 3
     build = lambda dev: erl.EnsembleSAC(obs_dim, act_dim, -np.ones(act_dim), np.ones(act_dim), args,
-                                        erl.ReplayBuffer(1000, obs_dim, act_dim, args.var_history, dev), dev)
+                                        erl.ReplayBuffer(1000, obs_dim, act_dim, args.sigma_history_len, dev), dev)
     torch.manual_seed(0)
     reference = build(torch.device("cpu"))
     sac = build(torch.device(device))
@@ -199,7 +199,7 @@ def pixel_learner(device):
     stack, act_dim = 3, 1
     build = lambda dev: pixels.EnsembleDrQ((3 * stack, 84, 84), act_dim, -np.ones(act_dim), np.ones(act_dim), args,
                                            pixels.FrameStackReplayBuffer(400, (3, 84, 84), stack, act_dim,
-                                                                         args.var_history, dev, 100), dev)
+                                                                         args.sigma_history_len, dev, 100), dev)
     torch.manual_seed(0)
     reference = build(torch.device("cpu"))
     drq = build(torch.device(device))

@@ -33,7 +33,7 @@ PIXELS = ["--env-id", "cartpole-swingup", "--total-timesteps", "2400", "--learni
 VARIATIONS = {
     "defaults": [],
     "backup-mean": ["--backup", "mean"],
-    "backup-var": ["--backup", "var"],
+    "backup-var": ["--backup", "nt"],
     "backup-redq": ["--backup", "redq", "--num-q", "4"],
     "mutation-gaussian": ["--mutation", "gaussian"],
     "mutation-distill-authors": ["--mutation", "distill-authors"],

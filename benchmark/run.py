@@ -64,7 +64,7 @@ VARIANTS = {
                       "--critic-activation", "relu", "--actor-log-std", "tanh", "--max-grad-norm", "0"],
     "tv": ["--backup", "tv"],  # Fig. 7(b)
     "mean": ["--backup", "mean"],  # Fig. 7(b) NV
-    "var": ["--backup", "var"],  # Fig. 7(b) NT
+    "var": ["--backup", "nt"],  # Fig. 7(b) NT
     "double-q": ["--backup", "min", "--num-q", "2"],  # Fig. 8
     "redq": ["--backup", "redq", "--num-q", "10"],  # Fig. 8
     "distill": ["--mutation", "distill"],  # Fig. 7(a)

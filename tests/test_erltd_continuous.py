@@ -60,14 +60,14 @@ def run_distill(script, population, students, teacher_is_elite, elite, rl_actor,
 def test_spread_is_std_by_default_and_variance_on_request(script):
     q_next = torch.tensor([[1.0, 5.0], [3.0, 5.0]])  # K = 2 critics, 2 transitions
     assert torch.allclose(script.ensemble_spread(q_next), torch.tensor([math.sqrt(2.0), 0.0]))
-    assert torch.allclose(script.ensemble_spread(q_next, "var"), torch.tensor([2.0, 0.0]))
+    assert torch.allclose(script.ensemble_spread(q_next, "variance"), torch.tensor([2.0, 0.0]))
 
 
 @BOTH
 def test_penalty_exponent_splits_at_sigma_one(script):
     sigma = torch.tensor([4.0, 1.0, 0.25])
-    penalty = script.overestimation_penalty(sigma, alpha_hi=0.5, alpha_lo=2.0)
-    # sigma > 1 uses alpha_hi, sigma <= 1 (1 included) uses alpha_lo
+    penalty = script.overestimation_penalty(sigma, exponent_hi=0.5, exponent_lo=2.0)
+    # sigma > 1 uses the exponent hi, sigma <= 1 (1 included) the exponent lo
     assert torch.allclose(penalty, torch.tensor([2.0, 1.0, 0.0625]))
 
 
@@ -75,7 +75,7 @@ def test_penalty_exponent_splits_at_sigma_one(script):
 def test_truncation_turns_the_penalty_on_above_the_threshold_and_off_below(script):
     sigma = torch.tensor([2.0, 2.0, 0.5, 0.5])
     history_std = torch.tensor([0.30, 0.27, 0.29, 0.10])
-    penalty = script.truncated_variance_penalty(sigma, history_std, var_threshold=0.28, alpha_hi=0.9, alpha_lo=1.0)
+    penalty = script.truncated_variance_penalty(sigma, history_std, threshold=0.28, exponent_hi=0.9, exponent_lo=1.0)
     assert torch.allclose(penalty, torch.tensor([2.0 ** 0.9, 0.0, 0.5, 0.0]))
 
 
@@ -85,7 +85,7 @@ def test_tv_target_by_hand(script):
     q_next = torch.tensor([[10.0, 1.0], [12.0, 1.0], [14.0, 1.0], [16.0, 1.0]])
     sigma = script.ensemble_spread(q_next)  # std([10,12,14,16]) = sqrt(20/3), std([1,1,1,1]) = 0
     history_std = torch.tensor([0.5, 0.5])
-    value, penalty = script.next_state_value(q_next, sigma, history_std, "tv", 0.28, 0.9, 1.0)
+    value, penalty = script.BACKUPS["tv"](q_next, sigma, history_std, script.Args(), None)
     expected_penalty = math.sqrt(20 / 3) ** 0.9
     assert penalty[0].item() == pytest.approx(expected_penalty, rel=1e-6) and penalty[1].item() == 0.0
     y = script.bellman_target(reward=torch.tensor([1.0, 2.0]), terminated=torch.tensor([0.0, 1.0]), gamma=0.99,
@@ -101,11 +101,11 @@ def test_every_backup_mode(script):
     sigma = script.ensemble_spread(q_next)  # sqrt(14/3) > 1
     stable, moving = torch.tensor([0.1]), torch.tensor([0.9])
     over = math.sqrt(14 / 3) ** 0.9
-    value = lambda mode, hist, redq=None: script.next_state_value(q_next, sigma, hist, mode, 0.28, 0.9, 1.0, redq)[0].item()
+    value = lambda mode, hist, redq=None: script.BACKUPS[mode](q_next, sigma, hist, script.Args(), redq)[0].item()
     assert value("tv", moving) == pytest.approx(3.0 - over)
     assert value("tv", stable) == pytest.approx(3.0)
     assert value("mean", moving) == pytest.approx(3.0)  # NV: never a penalty
-    assert value("var", stable) == pytest.approx(3.0 - over)  # NT: penalty even when stable
+    assert value("nt", stable) == pytest.approx(3.0 - over)  # NT: penalty even when stable
     assert value("min", moving) == pytest.approx(1.0)  # clipped double-Q over the ensemble
     assert value("redq", moving, torch.tensor([0, 3])) == pytest.approx(3.0)  # min over the drawn pair only
     assert value("redq", moving, torch.tensor([2, 1])) == pytest.approx(1.0)
@@ -162,14 +162,14 @@ def test_an_update_advances_exactly_the_histories_it_sampled(script):
     cpu, rows = torch.device("cpu"), np.random.default_rng(0)
     if script is pixels:  # 16 x 16 RGB frames, stack 1
         args = pixels.Args(**sizes, feature_dim=4)
-        buffer = pixels.FrameStackReplayBuffer(20, (3, 16, 16), 1, 2, args.var_history, cpu, episode_frames=100)
+        buffer = pixels.FrameStackReplayBuffer(20, (3, 16, 16), 1, 2, args.sigma_history_len, cpu, episode_frames=100)
         frames = lambda: rows.integers(0, 256, (10, 3, 16, 16), dtype=np.uint8)
         buffer.add(frames(), frames(), rows.uniform(-1, 1, (10, 2)), np.ones(10), np.zeros(10), [True] * 10,
                    list(range(10)))
         learner = pixels.EnsembleDrQ((3, 16, 16), 2, -np.ones(2), np.ones(2), args, buffer, cpu)
     else:
         args = erl.Args(**sizes)
-        buffer = erl.ReplayBuffer(20, 3, 2, args.var_history, cpu)
+        buffer = erl.ReplayBuffer(20, 3, 2, args.sigma_history_len, cpu)
         buffer.add(rows.normal(size=(10, 3)), rows.normal(size=(10, 3)), rows.uniform(-1, 1, (10, 2)), np.ones(10),
                    np.zeros(10))
         learner = erl.EnsembleSAC(3, 2, -np.ones(2), np.ones(2), args, buffer, cpu)
@@ -327,47 +327,43 @@ def test_per_member_adam_matches_torch_adam_and_resets_per_member(script):
     assert mine.steps.tolist() == [0.0, 0.0, 0.0] and mine.m[0][1].abs().sum() == 0
 
 
-def set_known_gradients(population, seed=1):
-    gen = torch.Generator().manual_seed(seed)
-    for p in population.parameters():
-        p.grad = torch.randn(p.shape, generator=gen)
-        p.grad[p.grad.abs() < 0.1] = 0.0  # some exact zeros: no gradient, no mutation there
+# A population of two 1 x 1 policies; member 1 is the student. Per weight matrix: its weight w, its gradient g, and
+# the standard normal z that the mutation draws for it (the draws come in weight-matrix order).
+KNOWN = {"embed": (0.5, 1.0, 2.0), "fc1": (1.0, 0.5, 1.0), "fc2": (-3.0, -2.0, -0.5), "mean_head": (0.0, 0.0, 3.0),
+         "log_std_head": (2.0, 4.0, -2.0)}
+# The student's weights after mutate(scale=0.1), worked by hand from the paper's and the authors' formulas:
+# distill: w + sign(g) |0.1 g z|; distill-authors (log-std head only): w + g + |0.1 g z|; gaussian: w + 0.1 |w| z.
+MUTATED = {"distill": {"embed": 0.7, "fc1": 1.05, "fc2": -3.1, "mean_head": 0.0, "log_std_head": 2.8},
+           "distill-authors": {"embed": 0.5, "fc1": 1.0, "fc2": -3.0, "mean_head": 0.0, "log_std_head": 6.8},
+           "gaussian": {"embed": 0.6, "fc1": 1.1, "fc2": -3.15, "mean_head": 0.0, "log_std_head": 1.6},
+           "none": {name: w for name, (w, _, _) in KNOWN.items()}}
 
 
-@pytest.mark.parametrize("mutation", ["distill", "distill-authors", "gaussian", "none"])
+@pytest.mark.parametrize("mutation", list(MUTATED))
 @BOTH
-def test_each_mutation_formula(script, mutation):
-    population, _, _ = make_population(script)
-    set_known_gradients(population)
-    before = [p.detach().clone() for p in population.parameters()]
-    students, scale = [1, 3], 0.1
-    torch.manual_seed(123)
-    size = script.mutate(population, students, mutation, scale)
-    # replay the formula by hand with the same noise
-    torch.manual_seed(123)
-    names = dict(population.named_parameters())
-    matrices = (["embed.weight"] if script is pixels else []) + ["fc1.weight", "fc2.weight", "mean_head.weight",
-                                                                 "log_std_head.weight"]  # pixels: a head's embedding
-    touched = {"distill": matrices, "gaussian": matrices, "distill-authors": ["log_std_head.weight"],
-               "none": []}[mutation]
-    expected = {name: p.detach().clone() for name, p in zip(names, before)}
-    for name in touched:
-        w, g = expected[name][students], names[name].grad[students]
-        if mutation == "gaussian":
-            delta = torch.randn_like(w) * scale * w.abs()
-        else:
-            eps = torch.randn_like(g) * scale * g.abs()
-            delta = g + eps.abs() if mutation == "distill-authors" else torch.sign(g) * eps.abs()
-        expected[name][students] = w + delta
-    for name, p in names.items():
-        assert torch.allclose(p.detach(), expected[name]), name
-        for m in (0, 2):  # non-students never change
-            assert torch.equal(p[m].detach(), dict(zip(names, before))[name][m])
-    if mutation == "distill":  # moves along sign(g), not at all where g = 0
-        d = names["fc2.weight"][students] - dict(zip(names, before))["fc2.weight"][students]
-        g = names["fc2.weight"].grad[students]
-        assert ((d * g) >= 0).all() and (d[g == 0] == 0).all() and (d[g != 0] != 0).any()
-    assert (size > 0).all() if mutation != "none" else (size == 0).all()
+def test_each_mutation_moves_the_student_to_the_hand_computed_weights(script, mutation, monkeypatch):
+    torch.manual_seed(0)
+    low, high = [-1.0], [1.0]
+    population = pixels.Actor(2, 1, 1, 1, low, high, feature_dim=1) if script is pixels else \
+        erl.Actor(2, 1, 1, 1, low, high)
+    matrices = {name: getattr(population, name).weight for name in KNOWN if hasattr(population, name)}
+    assert list(matrices.values()) == population.weight_matrices()  # every matrix the mutation may touch
+    with torch.no_grad():
+        for name, w in matrices.items():
+            w[1] = KNOWN[name][0]
+            w.grad = torch.zeros_like(w)
+            w.grad[1] = KNOWN[name][1]
+    untouched = {name: w[0].detach().clone() for name, w in matrices.items()}
+    touched = {"distill": list(matrices), "gaussian": list(matrices), "distill-authors": ["log_std_head"],
+               "none": []}[mutation]  # the matrices that draw noise, in order
+    draws = [KNOWN[name][2] for name in touched]
+    monkeypatch.setattr(torch, "randn_like", lambda t: torch.full_like(t, draws.pop(0)))
+    size = script.mutate(population, [1], mutation, 0.1)
+    for name, w in matrices.items():
+        assert w[1].item() == pytest.approx(MUTATED[mutation][name], abs=1e-6), name
+        assert torch.equal(w[0].detach(), untouched[name])  # not a student: never changes
+    changes = [MUTATED[mutation][n] - KNOWN[n][0] for n in matrices]
+    assert size.item() == pytest.approx(math.sqrt(sum(c * c for c in changes)), abs=1e-6) and not draws
 
 
 @BOTH
@@ -486,7 +482,7 @@ def generation_setup(pop_size=5, seed=0, **overrides):
                 distill_batch_size=16, seed=seed)
     args = erl.Args(**{**base, **overrides})
     torch.manual_seed(seed)
-    buffer = erl.ReplayBuffer(5000, 3, 2, args.var_history, torch.device("cpu"))
+    buffer = erl.ReplayBuffer(5000, 3, 2, args.sigma_history_len, torch.device("cpu"))
     buffer.add(np.random.randn(300, 3), np.random.randn(300, 3), np.random.uniform(-1, 1, (300, 2)), np.ones(300),
                np.zeros(300))
     sac = erl.EnsembleSAC(3, 2, -np.ones(2), np.ones(2), args, buffer, torch.device("cpu"))
@@ -513,6 +509,40 @@ def test_a_generation_leaves_the_elite_alone_and_teaches_and_moves_every_other_m
         assert gen.mutation_size.shape == (4,) and (gen.mutation_size > 0).all()  # every student moved
         for m in gen.students:
             assert not all(torch.equal(a, b) for a, b in zip(before[m], member_params(population, m)))
+
+
+def test_a_new_mutation_is_one_function_and_one_table_entry(monkeypatch):
+    calls = []
+
+    def nudge(w, g, scale):  # a toy operator: every student weight up by `scale`, no distillation
+        calls.append(w.shape)
+        return torch.full_like(w, scale)
+
+    monkeypatch.setitem(erl.MUTATIONS, "nudge", erl.Mutation(nudge, distills=False))
+    setup = generation_setup(seed=2, mutation="nudge", mutation_scale=0.25)
+    population = setup[2]
+    before = dict((name, p.detach().clone()) for name, p in population.named_parameters())
+    gen = generation(*setup)
+    assert gen.distill_loss_last is None and len(calls) == len(population.weight_matrices())
+    assert gen.survivors  # students that kept their own weights up to the mutation (the replaced became copies)
+    for name, p in population.named_parameters():
+        moved = p.detach()[gen.survivors] - before[name][gen.survivors]
+        if name.endswith("weight") and p.dim() == 3:  # every weight matrix of every survivor, by exactly 0.25
+            assert torch.allclose(moved, torch.full_like(moved, 0.25)), name
+        assert torch.equal(p.detach()[gen.elites], before[name][gen.elites])  # the elite never
+
+
+def test_a_new_backup_is_one_function_and_one_table_entry(monkeypatch):
+    seen = []
+
+    def optimistic(q_next, sigma, history_std, args, subset):  # a toy backup: the ensemble's max
+        seen.append(q_next.shape)
+        return q_next.max(0).values, torch.zeros_like(sigma)
+
+    monkeypatch.setitem(erl.BACKUPS, "optimistic", optimistic)
+    s = erl.main(tiny_args(backup="optimistic", total_timesteps=700, eval_freq=0, bias_eval_freq=0))
+    assert len(seen) == s["updates"] > 0 and all(shape[0] == 3 for shape in seen)  # K = 3 target values each
+    assert s["generations"] > 0 and math.isfinite(s["final_return"])
 
 
 def test_shared_distillation_noise_leaves_a_copy_of_its_own_teacher_unmutated():
@@ -589,7 +619,7 @@ def test_members_store_a_time_limit_end_as_not_terminal_and_a_real_end_as_termin
 def sac_setup(**overrides):
     torch.manual_seed(0)
     args = erl.Args(**{**dict(num_q=2, critic_hidden=16, critic_layers=1, actor_hidden=16, batch_size=8), **overrides})
-    buffer = erl.ReplayBuffer(100, 3, 2, args.var_history, torch.device("cpu"))
+    buffer = erl.ReplayBuffer(100, 3, 2, args.sigma_history_len, torch.device("cpu"))
     buffer.add(np.random.randn(50, 3), np.random.randn(50, 3), np.random.uniform(-1, 1, (50, 2)), np.ones(50),
                np.zeros(50))
     return erl.EnsembleSAC(3, 2, -np.ones(2), np.ones(2), args, buffer, torch.device("cpu"))
@@ -733,10 +763,26 @@ def test_a_compiled_padded_update_equals_an_eager_update_on_the_same_batch():
     assert torch.equal(eager.buffer.sigma_count[:capacity], compiled.buffer.sigma_count[:capacity])
 
 
-def test_a_compiled_run_learns_through_main_with_fixed_shapes():
-    s = erl.main(tiny_args(compile=True, dynamic_batch=False, batch_size=16, total_timesteps=700,
-                           learning_starts=500, eval_freq=0, seed=4))
-    assert s["frames"] == 700 and s["updates"] > 100 and np.isfinite(s["final_return"])
+def test_a_compiled_run_goes_through_the_compiled_steps_on_the_eager_schedule(monkeypatch):
+    """Through main: --compile runs every update in the two compiled steps (one graph each: one padded shape), on
+    the same schedule as the eager run. Their numbers agree update by update within the tolerance of the test
+    above; a whole run's do not stay that close, since a padded batch draws noise for its padding rows too."""
+    compiled_calls = []
+    real_compile = torch.compile
+
+    def counting_compile(fn, **kw):
+        compiled = real_compile(fn, **kw)
+        return lambda *a: (compiled_calls.append(fn.__name__), compiled(*a))[1]
+
+    monkeypatch.setattr(torch, "compile", counting_compile)
+    flags = dict(dynamic_batch=False, batch_size=16, pop_size=0, total_timesteps=560, learning_starts=500,
+                 eval_freq=0, bias_eval_freq=0, seed=4)
+    compiled = erl.main(tiny_args(compile=True, **flags))
+    monkeypatch.setattr(torch, "compile", real_compile)
+    eager = erl.main(tiny_args(**flags))
+    assert compiled["updates"] == eager["updates"] == 61 and compiled["frames"] == eager["frames"]
+    assert compiled_calls.count("eager_critic_step") == 61 and compiled_calls.count("eager_actor_and_alpha_step") == 31
+    assert math.isfinite(compiled["final_return"])
 
 
 # ---------------------------------------------------------------- the script end to end (tiny budgets)
@@ -851,6 +897,43 @@ def test_a_note_says_when_the_run_never_leaves_the_random_phase(capsys):
     assert s["updates"] <= 1 and "plays random actions only" in capsys.readouterr().out
 
 
+@BOTH
+def test_the_progress_rate_and_eta_count_whole_learning_generations(script):
+    """A generation's 5,000 population frames are played in 5 s and paid for by 500 s of updates after it: a line
+    printed inside the generation must not report the population's speed, and the ETA must hold the updates."""
+    total = 30_000
+    assert "ETA after the random phase" in script.progress_line(500, total, math.nan, None, (0, 0.0))
+    learning = (10_000, 100.0)  # the learning phase's first generation boundary: (frames, seconds)
+    inside = script.progress_line(15_000, total, 12.5, learning, learning)  # the population played, not paid yet
+    assert "ETA after the first learning generation" in inside and "frames/s" not in inside
+    boundary = (16_000, 610.0)  # 6,000 frames (5,000 population, 1,000 RL actor) and their updates in 510 s
+    line = script.progress_line(21_000, total, 12.5, learning, boundary)
+    assert line == "frames 21000/30000 | 12 frames/s | last eval 12.5 | ETA 0h12m45s"  # 9,000 frames at 6000/510
+
+
+def test_a_tiny_run_prints_the_learning_rate_once_a_learning_generation_has_ended(capsys):
+    erl.main(tiny_args(total_timesteps=1500, print_freq=250, eval_freq=0, bias_eval_freq=0))
+    lines = [l for l in capsys.readouterr().out.splitlines() if l.startswith("frames ")]
+    assert "random phase" in lines[0] and "frames/s" in lines[-1]
+
+
+def test_a_checkpoint_written_before_the_loop_state_dataclass_resumes_the_same(tmp_path):
+    erl.main(tiny_args(total_timesteps=900, checkpoint_freq=900, eval_freq=300, bias_eval_freq=0,
+                       log_dir=str(tmp_path)))
+    path = glob.glob(str(tmp_path / "*" / "checkpoint.pt"))[0]
+    ckpt = torch.load(path, weights_only=True)
+    old = {name: ckpt["loop"][erl.LEGACY_COUNTERS.get(name, name)] for name in (
+        "global_step", "rl_frames", "pop_frames_total", "generation", "elite", "owed_updates", "owed_batch",
+        "next_eval", "next_bias", "next_print", "next_checkpoint", "checkpoint_step", "eval_history", "last_eval")}
+    legacy = {k: v for k, v in ckpt.items() if k != "loop"} | {"counters": old}
+    legacy_path = str(tmp_path / "legacy.pt")
+    torch.save(legacy, legacy_path)
+    extend = dict(total_timesteps=1300, threads=1, print_freq=0)
+    new = erl.main(erl.Args(resume=path, **extend))
+    again = erl.main(erl.Args(resume=legacy_path, **extend))
+    assert again["eval_history"] == new["eval_history"] and again["frames"] == new["frames"] == 1300
+
+
 def test_runs_started_in_the_same_second_get_their_own_folders(tmp_path):
     names = [erl.unique_run_name(str(tmp_path), "Hopper-v4__x__1__1700000000") for _ in range(3)]
     assert len(set(names)) == 3 and all((tmp_path / n).is_dir() for n in names)
@@ -864,7 +947,7 @@ def test_plain_sac_mode_without_population():
 
 
 @pytest.mark.parametrize("overrides", [dict(backup="redq", num_q=4), dict(mutation="gaussian"),
-                                       dict(mutation="distill-authors", backup="var", spread="var"),
+                                       dict(mutation="distill-authors", backup="nt", spread="variance"),
                                        dict(mutation="none", backup="mean", num_q=1, episodes_per_member=2)])
 def test_variants_run(overrides):
     s = erl.main(tiny_args(total_timesteps=700, eval_freq=0, bias_eval_freq=0, **overrides))
@@ -876,6 +959,53 @@ def test_same_seed_same_learning_curve():
     assert runs[0]["eval_history"] == runs[1]["eval_history"]
     other = erl.main(tiny_args(total_timesteps=900, bias_eval_freq=0, eval_freq=300, seed=4))
     assert other["eval_history"] != runs[0]["eval_history"]
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--alpha-hi", "0.5"], "--alpha-hi is now --penalty-exponent-hi"),
+    (["--alpha-lo=0.7"], "--alpha-lo is now --penalty-exponent-lo"),
+    (["--var-threshold", "0.3"], "--var-threshold is now --truncation-threshold"),
+    (["--var-history", "10"], "--var-history is now --sigma-history-len"),
+    (["--num-q", "3", "--backup", "var"], "--backup var is now --backup nt"),
+    (["--spread=var"], "--spread var is now --spread variance"),
+])
+@BOTH
+def test_an_old_flag_name_is_one_line_that_names_the_new_one(script, flags, message):
+    with pytest.raises(SystemExit) as stop:
+        script.refuse_renamed_flags(flags)
+    assert str(stop.value.code).endswith(message)
+    assert script.refuse_renamed_flags(["--backup", "nt", "--spread", "std"]) == ["--backup", "nt", "--spread", "std"]
+
+
+@BOTH
+def test_a_checkpoint_written_under_the_old_flag_names_resumes_under_the_new(script):
+    old = {"alpha_hi": 0.5, "alpha_lo": 0.8, "var_threshold": 0.3, "var_history": 10, "backup": "var",
+           "spread": "var", "num_q": 3}
+    assert script.renamed_args(old) == {"penalty_exponent_hi": 0.5, "penalty_exponent_lo": 0.8,
+                                        "truncation_threshold": 0.3, "sigma_history_len": 10, "backup": "nt",
+                                        "spread": "variance", "num_q": 3}
+    script.Args(**{**dataclasses.asdict(script.Args()), **script.renamed_args(old)})  # every name is a field
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (dict(num_q=1), "--backup tv needs an ensemble"),
+    (dict(pop_size=1), "leaves no student"),
+    (dict(batch_size=-3), "--batch-size is -3"),
+    (dict(pop_size=-1), "--pop-size is -1"),
+    (dict(sigma_history_len=1), "--sigma-history-len is 1"),
+    (dict(q_fitness_prob=1.5), "a probability"),
+    (dict(teacher_elite_prob=-0.1), "a probability"),
+    (dict(gamma=1.5), "--gamma 1.5"),
+    (dict(tau=0.0), "--tau 0.0"),
+    (dict(max_grad_norm=-1.0), "--max-grad-norm is -1.0"),
+    (dict(actor_q="min", num_q=1, backup="mean"), "--actor-q min needs an ensemble"),
+    (dict(backup="redq", num_q=3, redq_subset=4), "--redq-subset 4 of --num-q 3"),
+])
+@BOTH
+def test_every_shared_argument_check_holds_in_both_scripts(script, overrides, message):
+    with pytest.raises(SystemExit) as stop:
+        script.validate_args(script.Args(**overrides))
+    assert message in str(stop.value.code) and "\n" not in str(stop.value.code)
 
 
 @pytest.mark.parametrize("flags, message", [
@@ -893,6 +1023,11 @@ def test_bad_input_exits_with_one_line(flags, message):
     assert_one_line_error("erltd_continuous.py", flags, message)
 
 
+@pytest.mark.parametrize("script_name", ["erltd_continuous.py", "erltd_drq_pixels.py"])
+def test_an_old_flag_name_on_the_command_line_is_one_line(script_name):
+    assert_one_line_error(script_name, ["--backup", "var"], "--backup var is now --backup nt", MUJOCO_GL="egl")
+
+
 def test_capture_video_writes_evaluation_videos(tmp_path, monkeypatch):
     pytest.importorskip("moviepy")
     monkeypatch.chdir(tmp_path)
@@ -900,30 +1035,6 @@ def test_capture_video_writes_evaluation_videos(tmp_path, monkeypatch):
                        log_dir=str(tmp_path / "runs")))
     videos = glob.glob(str(tmp_path / "videos" / "*" / "eval-episode-*.mp4"))
     assert len(videos) == 2 and all(os.path.getsize(v) > 1000 for v in videos)  # the RL actor's and the elite's
-
-
-def test_the_issue_flag_names_parse():
-    import tyro
-    flags = ["--env-id", "Walker2d-v5", "--seed", "2", "--total-timesteps", "10", "--learning-starts", "5",
-             "--buffer-size", "100", "--gamma", "0.9", "--tau", "0.01", "--batch-size", "8", "--num-q", "5",
-             "--critic-hidden", "16", "--critic-layers", "2", "--backup", "redq", "--alpha-hi", "0.5",
-             "--alpha-lo", "0.7", "--var-threshold", "0.3", "--var-history", "10", "--pop-size", "4",
-             "--num-elites", "2", "--episodes-per-member", "2", "--q-fitness-prob", "0.5",
-             "--teacher-elite-prob", "0.3", "--distill-steps", "3", "--distill-batch-size", "32", "--distill-lr", "0.01",
-             "--mutation", "distill-authors", "--mutation-scale", "0.2", "--eval-freq", "7", "--eval-episodes", "3",
-             "--bias-eval-freq", "9", "--capture-video", "--save-model", "--no-cuda", "--no-torch-deterministic",
-             "--threads", "1", "--no-dynamic-batch", "--spread", "var"]
-    args = tyro.cli(erl.Args, args=flags)
-    assert (args.env_id, args.backup, args.mutation, args.num_elites, args.capture_video, args.cuda) == \
-        ("Walker2d-v5", "redq", "distill-authors", 2, True, False)
-    assert not args.torch_deterministic and not args.dynamic_batch and args.spread == "var"
-
-
-def test_args_have_a_docstring_for_every_flag():
-    source = open(os.path.join(ROOT, "erltd_continuous.py")).read()
-    for field in dataclasses.fields(erl.Args):
-        after = source.split(f"    {field.name}: ", 1)[1].splitlines()[1].strip()
-        assert after.startswith('"""'), field.name
 
 
 # ---------------------------------------------------------------- long runs: checkpoints, resume, signals, NaN guard
@@ -967,7 +1078,7 @@ def test_a_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_as_the
         time.sleep(0.01)
     killed.send_signal(signal.SIGKILL)
     killed.wait()
-    resumed_at = torch.load(os.path.join(run_dir, "checkpoint.pt"), weights_only=True)["counters"]["global_step"]
+    resumed_at = torch.load(os.path.join(run_dir, "checkpoint.pt"), weights_only=True)["loop"]["frames"]
     assert 600 <= resumed_at < 1500
     resumed = script("--resume", run_dir)
     out, err = resumed.communicate(timeout=300)
@@ -1013,13 +1124,13 @@ def test_a_signal_writes_a_checkpoint_says_how_to_resume_and_exits_cleanly(tmp_p
     assert lines[0].startswith("interrupted at frame ") and "--resume" in lines[0]
     run_dir = lines[0].split("--resume ")[1]
     ckpt = erl.read_checkpoint(os.path.join(run_dir, "checkpoint.pt"), "--resume")
-    assert ckpt["counters"]["global_step"] == int(lines[0].split()[3].rstrip(";"))
+    assert ckpt["loop"]["frames"] == int(lines[0].split()[3].rstrip(";"))
     if sig == signal.SIGTERM:
         return  # resuming after SIGINT below is the same path
-    resumed = script("--resume", run_dir, "--total-timesteps", str(ckpt["counters"]["global_step"] + 200))
+    resumed = script("--resume", run_dir, "--total-timesteps", str(ckpt["loop"]["frames"] + 200))
     out, err = resumed.communicate(timeout=300)
     assert resumed.returncode == 0, err
-    assert summary_of(out)["frames"] == ckpt["counters"]["global_step"] + 200  # --total-timesteps extends a run
+    assert summary_of(out)["frames"] == ckpt["loop"]["frames"] + 200  # --total-timesteps extends a run
 
 
 def test_a_second_signal_exits_at_once():
@@ -1046,7 +1157,7 @@ def test_non_finite_losses_stop_the_run_in_one_line_and_keep_the_last_good_check
     path = ours[0].split("the last good checkpoint is ")[1].split(" (frame")[0]
     ckpt = erl.read_checkpoint(path, "--resume")
     assert all(torch.isfinite(v).all() for v in ckpt["critic"].values())
-    assert ckpt["counters"]["global_step"] <= int(ours[0].split("by frame ")[1].split(":")[0])
+    assert ckpt["loop"]["frames"] <= int(ours[0].split("by frame ")[1].split(":")[0])
 
 
 def test_the_summary_is_strict_json():

@@ -362,7 +362,7 @@ def test_a_pixel_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_
         time.sleep(0.01)
     killed.send_signal(signal.SIGKILL)
     killed.wait()
-    resumed_at = torch.load(found[0], weights_only=True)["counters"]["global_step"]
+    resumed_at = torch.load(found[0], weights_only=True)["loop"]["frames"]
     resumed = pixel_script("--resume", os.path.dirname(found[0]))
     out, err = resumed.communicate(timeout=600)
     assert resumed.returncode == 0, err
@@ -389,7 +389,7 @@ def test_sigterm_checkpoints_a_pixel_run_in_one_line(tmp_path):
     assert lines[0].startswith("interrupted at frame ") and "python erltd_drq_pixels.py --resume " in lines[0]
     run_dir = lines[0].split("--resume ")[1]
     ckpt = pixels.read_checkpoint(os.path.join(run_dir, "checkpoint.pt"), "--resume")
-    assert ckpt["counters"]["global_step"] == int(lines[0].split()[3].rstrip(";"))
+    assert ckpt["loop"]["frames"] == int(lines[0].split()[3].rstrip(";"))
 
 
 def test_non_finite_pixel_losses_stop_the_run_in_one_line(tmp_path):
