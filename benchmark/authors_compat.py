@@ -17,7 +17,8 @@ file owns only what it needs to run on today's stack, and nothing here changes w
   - the log: their logger's test line (`evaluate_num k, the ep_r is R`: the RL agent's one test episode every 2,000
     frames of all actors, played on the training env) is read by a logging handler and written as `eval/rl_return`
     at frame 2,000*k into a TensorBoard run `runs/<env>__<exp-name>__<seed>__<time>`, which benchmark/report.py
-    reads. The elite's return is not logged: their code never tests it.
+    reads, with `charts/SPS` (frames/s since the start, as ours) beside it. The elite's return is not logged: their
+    code never tests it.
 """
 import argparse
 import logging
@@ -79,17 +80,19 @@ TEST_LINE = re.compile(r"evaluate_num \t(\d+), the ep_r is \t(\S+),")
 
 
 class TestReturnToTensorBoard(logging.Handler):
-    """Turns the authors' test lines into `eval/rl_return` scalars at their frame count (2,000 frames a line)."""
+    """Turns the authors' test lines into `eval/rl_return` scalars at their frame count (2,000 frames a line), and
+    `charts/SPS` beside them: frames per second since the process started, as our scripts log it."""
 
-    def __init__(self, writer, frames_per_line=2000):
+    def __init__(self, writer, frames_per_line=2000, clock=time.time):
         super().__init__()
-        self.writer, self.frames_per_line = writer, frames_per_line
+        self.writer, self.frames_per_line, self.clock, self.started = writer, frames_per_line, clock, clock()
 
     def emit(self, record):
         match = TEST_LINE.search(record.getMessage())
         if match:
             frames = int(match.group(1)) * self.frames_per_line
             self.writer.add_scalar("eval/rl_return", float(match.group(2)), frames)
+            self.writer.add_scalar("charts/SPS", int(frames / max(self.clock() - self.started, 1e-9)), frames)
             self.writer.flush()
 
 

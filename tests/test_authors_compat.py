@@ -99,6 +99,25 @@ def test_their_test_lines_become_eval_rl_return_at_their_frames_within_the_budge
     points = [(s.step, s.value) for s in events.Scalars("eval/rl_return")]
     # the budget of 7 frames replaced their 1e6, checked between their loop's turns (frame 8 is the last)
     assert points == [(2000 * k, 20.0 * k) for k in (1, 2, 3, 4)]
+    assert [s.step for s in events.Scalars("charts/SPS")] == [2000, 4000, 6000, 8000]
+
+
+def test_frames_per_second_beside_their_test_returns_count_from_the_start():
+    class Writer:
+        def __init__(self):
+            self.scalars = []
+
+        def add_scalar(self, tag, value, step):
+            self.scalars.append((tag, value, step))
+
+        def flush(self):
+            pass
+
+    now = [100.0]
+    handler = authors_compat.TestReturnToTensorBoard(Writer(), clock=lambda: now[0])
+    now[0] = 150.0  # 4,000 frames (two test lines) in 50 s: 80 frames/s
+    handler.emit(logging.makeLogRecord({"msg": "evaluate_num \t2, the ep_r is \t31.5, env is \tHopper-v4"}))
+    assert handler.writer.scalars == [("eval/rl_return", 31.5, 4000), ("charts/SPS", 80, 4000)]
 
 
 def test_numpy_2_is_refused_in_one_line(stand_in_checkout, capsys):
