@@ -70,7 +70,7 @@ class Args:
     buffer_size: int = 100_000
     """the replay buffer's capacity in transitions (every frame is stored once)"""
 
-    # SAC updates with the truncated-variance target (l.12-22)
+    # DrQ (SAC from pixels) updates with the truncated-variance target (l.12-22)
     batch_size: int = 512
     """batch of the updates made during the RL actor's episode (512 in the paper, 128 in DrQ's config)"""
     gamma: float = 0.99
