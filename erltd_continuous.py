@@ -1001,7 +1001,8 @@ def refuse_renamed_flags(argv: list) -> list:
 
 def renamed_args(saved: dict) -> dict:
     """A checkpoint's arguments under today's names."""
-    out = {RENAMED_FLAGS.get("--" + k.replace("_", "-"), "--" + k)[2:].replace("-", "_"): v for k, v in saved.items()}
+    fields = {old[2:].replace("-", "_"): new[2:].replace("-", "_") for old, new in RENAMED_FLAGS.items()}
+    out = {fields.get(k, k): v for k, v in saved.items()}
     for (flag, old), new in RENAMED_VALUES.items():
         if out.get(flag[2:]) == old:
             out[flag[2:]] = new

@@ -262,7 +262,7 @@ def speed_rows() -> dict:
     """name -> the state script's flags of one speed.py row."""
     import run
 
-    sac_cleanrl = [f for f in run.VARIANTS["sac-cleanrl"]]
+    sac_cleanrl = list(run.VARIANTS["sac-cleanrl"])
     rows = {}
     for mode, extra in (("eager", []), ("compile", ["--compile"])):
         rows[f"ERL-TD 256x2, {mode}"] = SIZE + extra

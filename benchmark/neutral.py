@@ -75,7 +75,7 @@ def run(script, flags, log_dir) -> dict:
 
 def killed_and_resumed(script, flags, checkpoint_freq, log_dir) -> dict:
     """The run SIGKILLed as soon as its first checkpoint exists, then resumed to its end."""
-    flags = [f for f in flags] + ["--checkpoint-freq", str(checkpoint_freq)]
+    flags = flags + ["--checkpoint-freq", str(checkpoint_freq)]
     killed = subprocess.Popen(command(script, flags, log_dir), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                               cwd=ROOT)
     found = []
