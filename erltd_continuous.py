@@ -157,10 +157,8 @@ class Args:
     """torch CPU threads (0: torch's default, one per core); one suits these small networks beside other jobs
     (README, Speed)"""
     compile: bool = False
-    """compile the critic and actor/temperature steps (torch.compile) at fixed shapes, batches padded to a multiple of
-    --compile-bucket and masked; CUDA graphs on a GPU. Off by default: on a CPU it does not pay (README, Speed)"""
-    compile_bucket: int = 32
-    """with --compile, batches are padded up to a multiple of this many rows (one compiled shape per multiple)"""
+    """compile the critic and actor/temperature steps (torch.compile, one graph for every batch size); CUDA graphs on
+    a GPU. Off by default: on a CPU it does not pay (README, Speed)"""
     capture_video: bool = False
     """record videos of the evaluation episodes of the first evaluation env (under `videos/`)"""
     save_model: bool = False
@@ -292,15 +290,13 @@ class ReplayBuffer:
 
     def __init__(self, capacity: int, obs_dim: int, act_dim: int, history_len: int, device):
         self.capacity, self.history_len, self.device = capacity, history_len, device
-        # one scratch row more, at index `capacity`: never stored or drawn; padded rows of a batch point at it
-        rows = capacity + 1
-        self.obs = torch.zeros(rows, obs_dim, device=device)
-        self.next_obs = torch.zeros(rows, obs_dim, device=device)
-        self.actions = torch.zeros(rows, act_dim, device=device)
-        self.rewards = torch.zeros(rows, device=device)
-        self.terminated = torch.zeros(rows, device=device)
-        self.sigma_history = torch.zeros(rows, history_len, device=device)
-        self.sigma_count = torch.zeros(rows, dtype=torch.long, device=device)
+        self.obs = torch.zeros(capacity, obs_dim, device=device)
+        self.next_obs = torch.zeros(capacity, obs_dim, device=device)
+        self.actions = torch.zeros(capacity, act_dim, device=device)
+        self.rewards = torch.zeros(capacity, device=device)
+        self.terminated = torch.zeros(capacity, device=device)
+        self.sigma_history = torch.zeros(capacity, history_len, device=device)
+        self.sigma_count = torch.zeros(capacity, dtype=torch.long, device=device)
         self.ptr, self.size = 0, 0
 
     def add(self, obs, next_obs, actions, rewards, terminated) -> torch.Tensor:
@@ -326,12 +322,9 @@ class ReplayBuffer:
             getattr(self, k)[: state["size"]] = state[k].to(self.device)
         self.ptr, self.size = state["ptr"], state["size"]
 
-    def sample(self, batch_size: int, rows: int = 0):
-        """`batch_size` transitions drawn uniformly, padded up to `rows` with the scratch row (index `capacity`):
-        the update masks those rows out of every mean, and their sigma writes land in the scratch row."""
+    def sample(self, batch_size: int):
+        """`batch_size` transitions drawn uniformly, with their indices (the sigma rings they advance)."""
         idx = torch.randint(0, self.size, (batch_size,), device=self.device)
-        if rows > batch_size:
-            idx = torch.cat([idx, idx.new_full((rows - batch_size,), self.capacity)])
         return self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx], self.terminated[idx], idx
 
     def push_sigma(self, idx: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
@@ -400,13 +393,6 @@ def redq_backup(q_next, sigma, history_std, args, subset):
 BACKUPS = {"tv": tv_backup, "mean": mean_backup, "nt": nt_backup, "min": min_backup, "redq": redq_backup}
 
 
-def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean over the real rows of the last axis (all of x's other axes too): padded rows count for nothing."""
-    if mask is None:
-        return x.mean()
-    return (x * mask).sum() / (mask.sum() * (x.numel() // x.shape[-1]))
-
-
 def bellman_target(reward, terminated, gamma, value_next, next_log_prob, alpha):
     """Eq. (2): y = r + gamma (1 - terminated) (V(s') - alpha log pi(a'|s')); time-limit truncation bootstraps."""
     return reward + gamma * (1.0 - terminated) * (value_next - alpha * next_log_prob)
@@ -427,23 +413,15 @@ class EnsembleSAC:
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.log_alpha = torch.tensor(math.log(args.alpha_init), device=device, requires_grad=True)
         self.target_entropy = -float(act_dim)
-        if args.compile:  # the compiled step traces foreach Adam; CUDA graphs need it capturable
-            kind = dict(foreach=True, capturable=device.type == "cuda")
-        else:
-            kind = dict(fused=True) if device.type in ("cpu", "cuda") else {}
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.policy_lr, **kind)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.q_lr, **kind)
-        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=args.alpha_lr, **kind)
+        fused = dict(fused=True) if device.type in ("cpu", "cuda") else {}
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.policy_lr, **fused)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.q_lr, **fused)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=args.alpha_lr, **fused)
         self.online = list(self.actor.parameters()) + list(self.critic.parameters())
         self.targets = list(self.actor_target.parameters()) + list(self.critic_target.parameters())
         self.num_updates = 0
         self.stats: dict = {}  # every update's statistics since the last pop_stats, on the device
-        self.act_dim, self.bucket = act_dim, args.compile_bucket if args.compile else 1
-        self.critic_step, self.actor_and_alpha_step = self.eager_critic_step, self.eager_actor_and_alpha_step
-        if args.compile:  # fixed shapes: one graph per bucket; on CUDA each is replayed as a CUDA graph
-            mode = "reduce-overhead" if device.type == "cuda" else None
-            self.critic_step = torch.compile(self.eager_critic_step, mode=mode, dynamic=False)
-            self.actor_and_alpha_step = torch.compile(self.eager_actor_and_alpha_step, mode=mode, dynamic=False)
+        self.act_dim = act_dim
 
     def target_values(self, next_obs, noise=None):
         """Q_k(s', a') of the target critics [K, batch] for a' ~ pi_target(s'), and log pi_target(a'|s') (or a' from
@@ -452,37 +430,31 @@ class EnsembleSAC:
         next_actions, next_log_prob = actor.sample(next_obs[None], noise)
         return self.critic_target(next_obs, next_actions[0]), next_log_prob[0]
 
-    def critic_loss(self, obs, actions, target, mask=None):
-        """Alg. 1 l.17-19: every head regresses on the same target (mean squared error over the real rows)."""
+    def critic_loss(self, obs, actions, target):
+        """Alg. 1 l.17-19: every head regresses on the same target (mean squared error)."""
         q = self.critic(obs, actions)
-        return masked_mean((q - target).pow(2), mask), masked_mean(q.detach(), mask)
+        return (q - target).pow(2).mean(), q.detach().mean()
 
-    def actor_loss(self, obs, alpha, mask=None, noise=None):
+    def actor_loss(self, obs, alpha, noise=None):
         """Alg. 1 l.21: alpha log pi(a|s) - mean_k Q_k(s, a), a ~ pi(s) reparameterised; critic weights detached.
         --actor-q min uses min_k Q_k instead (CleanRL's SAC)."""
         new_actions, log_prob = self.actor.sample(obs[None], noise)
         q_all = self.critic(obs, new_actions[0], detach=True)
         q_pi = q_all.min(0).values if self.args.actor_q == "min" else q_all.mean(0)
-        return masked_mean(alpha * log_prob[0] - q_pi, mask), log_prob[0].detach()
+        return (alpha * log_prob[0] - q_pi).mean(), log_prob[0].detach()
 
     def update(self, batch_size: int) -> None:
         """One critic update on `batch_size` transitions (Alg. 1 l.13-19), then the delayed actor, temperature and
-        target steps (l.20-22). The noise is drawn here, outside the (compilable) steps, in the eager order."""
+        target steps (l.20-22). The random draws are made here, so that each step is a function of its inputs."""
         args = self.args
-        rows = -(-batch_size // self.bucket) * self.bucket  # --compile: padded up to the bucket
-        obs, actions, rewards, next_obs, terminated, idx = self.buffer.sample(batch_size, rows)  # Alg. 1 l.13
-        next_noise = torch.randn(1, rows, self.act_dim, device=obs.device)
+        obs, actions, rewards, next_obs, terminated, idx = self.buffer.sample(batch_size)  # Alg. 1 l.13
+        next_noise = torch.randn(1, batch_size, self.act_dim, device=obs.device)
         redq = torch.randperm(args.num_q, device=obs.device)[: args.redq_subset] if args.backup == "redq" else None
-        mask = idx < self.buffer.capacity if self.bucket > 1 else None  # the real rows; None: no padding
-        if self.args.compile:  # a new step of the CUDA graphs; their outputs are copied before the next graph runs
-            torch.compiler.cudagraph_mark_step_begin()
-        stats = self.critic_step(obs, actions, rewards, next_obs, terminated, idx, mask, next_noise, redq)
-        if self.args.compile:
-            stats = {key: value.clone() for key, value in stats.items()}
+        stats = self.critic_step(obs, actions, rewards, next_obs, terminated, idx, next_noise, redq)
         if self.num_updates % args.policy_frequency == 0:  # Alg. 1 l.20-21, delayed as in the authors' code
             for _ in range(args.policy_frequency if args.policy_delay_compensation else 1):
-                noise = torch.randn(1, rows, self.act_dim, device=obs.device)
-                stats.update(self.actor_and_alpha_step(obs, mask, noise))
+                noise = torch.randn(1, batch_size, self.act_dim, device=obs.device)
+                stats.update(self.actor_and_alpha_step(obs, noise))
         target_frequency = args.target_frequency or args.policy_frequency
         if self.num_updates % target_frequency == 0:  # Alg. 1 l.22
             with torch.no_grad():
@@ -507,8 +479,8 @@ class EnsembleSAC:
             else:
                 getattr(self, name).load_state_dict(value)
 
-    def eager_critic_step(self, obs, actions, rewards, next_obs, terminated, idx, mask, next_noise, redq) -> dict:
-        """Alg. 1 l.14-19 on a batch whose rows outside `mask` (None: none) are padding at the scratch index."""
+    def critic_step(self, obs, actions, rewards, next_obs, terminated, idx, next_noise, redq) -> dict:
+        """Alg. 1 l.14-19: the TV target of the batch, one critic step on it."""
         args = self.args
         alpha = self.log_alpha.detach().exp()
         with torch.no_grad():  # Alg. 1 l.14-16
@@ -517,25 +489,25 @@ class EnsembleSAC:
             history_std = self.buffer.push_sigma(idx, sigma)
             value_next, penalty = BACKUPS[args.backup](q_next, sigma, history_std, args, redq)
             target = bellman_target(rewards, terminated, args.gamma, value_next, next_log_prob, alpha)
-        critic_loss, q_mean = self.critic_loss(obs, actions, target, mask)
+        critic_loss, q_mean = self.critic_loss(obs, actions, target)
         self.critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
         if args.max_grad_norm:
             nn.utils.clip_grad_norm_(self.critic.parameters(), args.max_grad_norm, foreach=True)
         self.critic_optimizer.step()
         return {"losses/qf_loss": critic_loss.detach(), "losses/qf_values": q_mean,
-                "q/sigma_mean": masked_mean(sigma, mask), "q/penalty_mean": masked_mean(penalty, mask),
-                "q/truncation_fraction": masked_mean((history_std > args.truncation_threshold).float(), mask),
-                "q/sigma_history_std": masked_mean(history_std, mask)}
+                "q/sigma_mean": sigma.mean(), "q/penalty_mean": penalty.mean(),
+                "q/truncation_fraction": (history_std > args.truncation_threshold).float().mean(),
+                "q/sigma_history_std": history_std.mean()}
 
-    def eager_actor_and_alpha_step(self, obs, mask, noise) -> dict:
+    def actor_and_alpha_step(self, obs, noise) -> dict:
         """Alg. 1 l.21: one actor step, then one temperature step towards the target entropy -|A|. The two losses
         share one backward pass: they have no parameter in common and the temperature's sees log pi detached."""
         args = self.args
-        actor_loss, log_prob = self.actor_loss(obs, self.log_alpha.detach().exp(), mask, noise)
+        actor_loss, log_prob = self.actor_loss(obs, self.log_alpha.detach().exp(), noise)
         stats, loss = {"losses/actor_loss": actor_loss.detach()}, actor_loss
         if args.autotune:
-            alpha_loss = self.log_alpha.exp() * masked_mean(-log_prob - self.target_entropy, mask)
+            alpha_loss = self.log_alpha.exp() * (-log_prob - self.target_entropy).mean()
             stats["losses/alpha_loss"], loss = alpha_loss.detach(), loss + alpha_loss
         self.actor_optimizer.zero_grad(set_to_none=True)
         self.alpha_optimizer.zero_grad(set_to_none=True)
@@ -896,6 +868,8 @@ def main(args: Args) -> dict:
 
     buffer = ReplayBuffer(args.buffer_size, obs_dim, act_dim, args.sigma_history_len, device)  # Alg. 1 l.5
     sac = EnsembleSAC(obs_dim, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
+    if args.compile:
+        compile_learner(sac)  # below the ruler: the same two steps through torch.compile
     population, distill_optimizer = None, None
     if args.pop_size:  # Alg. 1 l.4
         population = Actor(args.pop_size, obs_dim, act_dim, args.actor_hidden, low, high, args.actor_log_std)
@@ -986,6 +960,7 @@ def validate_args(args: Args) -> None:
 RENAMED_FLAGS = {"--alpha-hi": "--penalty-exponent-hi", "--alpha-lo": "--penalty-exponent-lo",
                  "--var-threshold": "--truncation-threshold", "--var-history": "--sigma-history-len"}
 RENAMED_VALUES = {("--backup", "var"): "nt", ("--spread", "var"): "variance"}
+REMOVED_FLAGS = {"--compile-bucket": "--compile pads no batch any more: one graph serves every batch size"}
 
 
 def refuse_renamed_flags(argv: list) -> list:
@@ -993,6 +968,8 @@ def refuse_renamed_flags(argv: list) -> list:
         flag, _, value = arg.partition("=")
         if flag in RENAMED_FLAGS:
             fail(f"{flag} is now {RENAMED_FLAGS[flag]}")
+        if flag in REMOVED_FLAGS:
+            fail(f"{flag} is gone: {REMOVED_FLAGS[flag]}; drop it")
         value = value or (argv[i + 1] if i + 1 < len(argv) else "")
         if (flag, value) in RENAMED_VALUES:
             fail(f"{flag} {value} is now {flag} {RENAMED_VALUES[flag, value]}")
@@ -1000,9 +977,10 @@ def refuse_renamed_flags(argv: list) -> list:
 
 
 def renamed_args(saved: dict) -> dict:
-    """A checkpoint's arguments under today's names."""
+    """A checkpoint's arguments under today's names, without the removed ones."""
     fields = {old[2:].replace("-", "_"): new[2:].replace("-", "_") for old, new in RENAMED_FLAGS.items()}
-    out = {fields.get(k, k): v for k, v in saved.items()}
+    removed = {flag[2:].replace("-", "_") for flag in REMOVED_FLAGS}
+    out = {fields.get(k, k): v for k, v in saved.items() if k not in removed}
     for (flag, old), new in RENAMED_VALUES.items():
         if out.get(flag[2:]) == old:
             out[flag[2:]] = new
@@ -1023,6 +1001,25 @@ def keep_freed_memory_in_the_heap() -> None:
         libc.mallopt(-1, 512 << 20)  # M_TRIM_THRESHOLD
     except (OSError, AttributeError):
         pass
+
+
+def compile_learner(sac: EnsembleSAC) -> None:
+    """--compile, as LeanRL: the learner's two steps, its eager code unchanged, through torch.compile. One graph serves
+    every batch size (dynamic=True: the dynamic batch grows with the buffer); on CUDA it is replayed as CUDA graphs
+    (one recorded per batch size), whose outputs are copied out before the next replay overwrites them."""
+    cuda = sac.buffer.device.type == "cuda"
+    for name in ("actor_optimizer", "critic_optimizer", "alpha_optimizer"):  # compiled Adam traces foreach, not fused
+        eager = getattr(sac, name)
+        setattr(sac, name, torch.optim.Adam(eager.param_groups[0]["params"], lr=eager.defaults["lr"], foreach=True,
+                                            capturable=cuda))
+    mode = "reduce-overhead" if cuda else None
+    for name in ("critic_step", "actor_and_alpha_step"):
+        compiled = torch.compile(getattr(sac, name), mode=mode, dynamic=True)
+
+        def step(*inputs, compiled=compiled) -> dict:
+            torch.compiler.cudagraph_mark_step_begin()
+            return {key: value.clone() for key, value in compiled(*inputs).items()}
+        setattr(sac, name, step)
 
 
 def make_env(env_id: str, seed: int, video_dir: Optional[str] = None) -> gym.Env:

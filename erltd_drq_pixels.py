@@ -664,19 +664,19 @@ class EnsembleDrQ:
                  "q/sigma_history_std": history_std.mean()}
 
         if self.num_updates % args.policy_frequency == 0:  # Alg. 1 l.20-22, delayed as DrQ
-            self.actor_and_alpha_step(actor_obs, stats)
+            stats.update(self.actor_and_alpha_step(actor_obs))
             with torch.no_grad():  # the whole critic, encoder included, as DrQ
                 torch._foreach_lerp_(self.targets, self.online, args.tau)
         self.num_updates += 1
         for key, value in stats.items():  # kept on the device: no host sync (and no op) until logging
             self.stats.setdefault(key, []).append(value)
 
-    def actor_and_alpha_step(self, obs, stats: dict) -> None:
+    def actor_and_alpha_step(self, obs) -> dict:
         """Alg. 1 l.21: one actor step, then one temperature step towards the target entropy -|A|. The two losses
         share one backward pass: they have no parameter in common and the temperature's sees log pi detached."""
         args = self.args
         actor_loss, log_prob = self.actor_loss(obs, self.log_alpha.detach().exp())
-        stats["losses/actor_loss"], loss = actor_loss.detach(), actor_loss
+        stats, loss = {"losses/actor_loss": actor_loss.detach()}, actor_loss
         if args.autotune:
             alpha_loss = self.log_alpha.exp() * (-log_prob - self.target_entropy).mean()
             stats["losses/alpha_loss"], loss = alpha_loss.detach(), loss + alpha_loss
@@ -688,6 +688,7 @@ class EnsembleDrQ:
         self.actor_optimizer.step()
         if args.autotune:
             self.alpha_optimizer.step()
+        return stats
 
     def pop_stats(self) -> dict:
         """Means of the update statistics since the last call (logging's host syncs, one per statistic)."""

@@ -654,11 +654,11 @@ def test_the_temperature_steps_on_its_own_loss_and_the_actor_on_its_own():
     sac = sac_setup(max_grad_norm=0.0)
     obs, noise = torch.randn(16, 3), torch.randn(1, 16, 2)
     alpha = sac.log_alpha.detach().exp()
-    actor_loss, log_prob = sac.actor_loss(obs, alpha, None, noise)
+    actor_loss, log_prob = sac.actor_loss(obs, alpha, noise)
     expected = torch.autograd.grad(actor_loss, list(sac.actor.parameters()))
     expected_alpha_grad = alpha * (-log_prob - sac.target_entropy).mean()  # d/d log(alpha) of alpha * gap
     log_alpha_before = sac.log_alpha.item()
-    stats = sac.eager_actor_and_alpha_step(obs, None, noise)
+    stats = sac.actor_and_alpha_step(obs, noise)
     for p, g in zip(sac.actor.parameters(), expected):
         assert torch.allclose(p.grad, g, atol=1e-6)
     assert sac.log_alpha.grad.item() == pytest.approx(expected_alpha_grad.item(), rel=1e-5)
@@ -701,29 +701,20 @@ def test_the_actor_maximises_the_mean_of_the_critics_or_their_min():
     assert losses["mean"] == pytest.approx(-3.0, abs=1e-5) and losses["min"] == pytest.approx(-1.0, abs=1e-5)
 
 
-# ---------------------------------------------------------------- --compile: fixed shapes, padded and masked
-def padded_batch(sac, real, rows, seed=5):
-    """The transitions `real` of sac's buffer padded with the scratch row up to `rows`, with noise for every row:
-    the same for the real rows whatever `rows` is, and random (not zero) for the padding."""
-    gen = torch.Generator().manual_seed(seed)
-    buffer, act_dim = sac.buffer, sac.act_dim
-    noise_real = torch.randn(2, 1, len(real), act_dim, generator=gen)
-    noise_pad = torch.randn(2, 1, rows - len(real), act_dim, generator=gen)
-    idx = torch.cat([real, torch.full((rows - len(real),), buffer.capacity)])
+# ---------------------------------------------------------------- --compile: a wrapper around the same two steps
+def batch_and_noise(sac, idx, seed=5):
+    """The transitions `idx` of sac's buffer as update() hands them to the steps, with their two noises."""
+    gen, buffer = torch.Generator().manual_seed(seed), sac.buffer
     batch = (buffer.obs[idx], buffer.actions[idx], buffer.rewards[idx], buffer.next_obs[idx], buffer.terminated[idx],
              idx)
-    noise = torch.cat([noise_real, noise_pad], 2)
-    return batch, noise[0], noise[1]
+    return batch, torch.randn(1, len(idx), sac.act_dim, generator=gen), torch.randn(1, len(idx), sac.act_dim,
+                                                                                     generator=gen)
 
 
-def one_update(sac, batch, next_noise, actor_noise, compiled=False):
-    """One critic and one actor/temperature step on `batch`; unpadded batches go in with mask None, as update()'s."""
-    critic_step = sac.critic_step if compiled else sac.eager_critic_step
-    actor_step = sac.actor_and_alpha_step if compiled else sac.eager_actor_and_alpha_step
-    mask = batch[-1] < sac.buffer.capacity
-    mask = None if mask.all() else mask
-    stats = dict(critic_step(*batch, mask, next_noise, None))
-    stats.update(actor_step(batch[0], mask, actor_noise))
+def one_update(sac, batch, next_noise, actor_noise):
+    """One critic and one actor/temperature step on `batch`."""
+    stats = dict(sac.critic_step(*batch, next_noise, None))
+    stats.update(sac.actor_and_alpha_step(batch[0], actor_noise))
     return {k: v.item() for k, v in stats.items()}
 
 
@@ -732,41 +723,24 @@ def twin_learners(**overrides):
     return sac_setup(**overrides), (np.random.seed(0), sac_setup(**overrides))[1]
 
 
-def test_padded_rows_change_nothing_and_their_sigma_writes_land_in_the_scratch_row():
-    unpadded, padded = twin_learners()
-    real = torch.tensor([3, 7, 7, 20, 41])  # 7 twice: its history advances once
-    stats_a = one_update(unpadded, *padded_batch(unpadded, real, 5))
-    stats_b = one_update(padded, *padded_batch(padded, real, 32))
-    assert stats_a == pytest.approx(stats_b, rel=1e-5)
-    for a, b in zip(unpadded.online + [unpadded.log_alpha], padded.online + [padded.log_alpha]):
-        assert torch.allclose(a, b, atol=1e-6)
-    capacity = padded.buffer.capacity
-    assert torch.allclose(unpadded.buffer.sigma_history[:capacity], padded.buffer.sigma_history[:capacity], atol=1e-6)
-    assert torch.equal(unpadded.buffer.sigma_count[:capacity], padded.buffer.sigma_count[:capacity])
-    assert padded.buffer.sigma_count[:capacity].sum() == 4  # the 4 distinct real rows, nothing else
-    assert padded.buffer.sigma_count[capacity] == 1 and padded.buffer.sigma_history[capacity].abs().sum() > 0
-    assert padded.buffer.size == 50 and padded.buffer.state_dict()["sigma_count"].shape[0] == 50  # never stored
-    obs, *_, idx = padded.buffer.sample(5, rows=32)  # what update() draws under --compile
-    assert (idx[:5] < capacity).all() and (idx[5:] == capacity).all() and obs[5:].abs().sum() == 0
-
-
-def test_a_compiled_padded_update_equals_an_eager_update_on_the_same_batch():
-    eager, compiled = twin_learners(compile=True)
-    real = torch.tensor([1, 2, 3, 5, 8, 13, 21, 34, 40])
-    stats_eager = one_update(eager, *padded_batch(eager, real, 9))
-    stats_compiled = one_update(compiled, *padded_batch(compiled, real, 32), compiled=True)
-    assert stats_eager == pytest.approx(stats_compiled, rel=1e-4, abs=1e-6)
-    for a, b in zip(eager.online + [eager.log_alpha], compiled.online + [compiled.log_alpha]):
-        assert torch.allclose(a, b, atol=1e-5)
-    capacity = eager.buffer.capacity
-    assert torch.allclose(eager.buffer.sigma_history[:capacity], compiled.buffer.sigma_history[:capacity], atol=1e-5)
-    assert torch.equal(eager.buffer.sigma_count[:capacity], compiled.buffer.sigma_count[:capacity])
+def test_a_compiled_update_equals_an_eager_update_on_the_same_batch_and_one_graph_serves_every_batch_size():
+    eager, compiled = twin_learners()
+    erl.compile_learner(compiled)
+    batches = [torch.tensor([1, 2, 3, 5, 8, 8, 13, 21, 34]), torch.arange(30, 50)]  # 8 twice: its ring advances once
+    for n, idx in enumerate(batches):
+        stats_eager = one_update(eager, *batch_and_noise(eager, idx))
+        with torch.compiler.set_stance("fail_on_recompile" if n else "default"):  # the second size: no new graph
+            stats_compiled = one_update(compiled, *batch_and_noise(compiled, idx))
+        assert stats_eager == pytest.approx(stats_compiled, rel=1e-4, abs=1e-6)
+        for a, b in zip(eager.online + [eager.log_alpha], compiled.online + [compiled.log_alpha]):
+            assert torch.allclose(a, b, atol=1e-5)
+        assert torch.allclose(eager.buffer.sigma_history, compiled.buffer.sigma_history, atol=1e-5)
+        assert torch.equal(eager.buffer.sigma_count, compiled.buffer.sigma_count)
+    assert compiled.buffer.sigma_count.sum() == 8 + 20 and compiled.buffer.sigma_count[8] == 1
 
 
 def test_a_compiled_run_goes_through_the_compiled_steps_on_the_eager_schedule(monkeypatch):
-    """Through main: --compile runs every update in the two compiled steps (one graph each: one padded shape), on
-    the same schedule as the eager run. Their numbers agree update by update within the tolerance of the test
-    above; a whole run's do not stay that close, since a padded batch draws noise for its padding rows too."""
+    """Through main: --compile runs every update in the two compiled steps, on the same schedule as the eager run."""
     compiled_calls = []
     real_compile = torch.compile
 
@@ -781,7 +755,7 @@ def test_a_compiled_run_goes_through_the_compiled_steps_on_the_eager_schedule(mo
     monkeypatch.setattr(torch, "compile", real_compile)
     eager = erl.main(tiny_args(**flags))
     assert compiled["updates"] == eager["updates"] == 61 and compiled["frames"] == eager["frames"]
-    assert compiled_calls.count("eager_critic_step") == 61 and compiled_calls.count("eager_actor_and_alpha_step") == 31
+    assert compiled_calls.count("critic_step") == 61 and compiled_calls.count("actor_and_alpha_step") == 31
     assert math.isfinite(compiled["final_return"])
 
 
@@ -975,6 +949,14 @@ def test_an_old_flag_name_is_one_line_that_names_the_new_one(script, flags, mess
         script.refuse_renamed_flags(flags)
     assert str(stop.value.code).endswith(message)
     assert script.refuse_renamed_flags(["--backup", "nt", "--spread", "std"]) == ["--backup", "nt", "--spread", "std"]
+
+
+def test_the_removed_compile_bucket_is_one_line_and_a_checkpoint_that_has_it_resumes_without_it():
+    with pytest.raises(SystemExit) as stop:
+        erl.refuse_renamed_flags(["--compile", "--compile-bucket=8"])
+    assert str(stop.value.code).endswith("--compile-bucket is gone: --compile pads no batch any more: one graph serves "
+                                         "every batch size; drop it")
+    assert erl.renamed_args({"compile": True, "compile_bucket": 32}) == {"compile": True}
 
 
 @BOTH

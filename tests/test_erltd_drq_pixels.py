@@ -186,8 +186,7 @@ def test_the_pixel_temperature_steps_on_its_own_loss_and_the_actor_on_its_own():
     expected = torch.autograd.grad(actor_loss, list(drq.actor.parameters()))
     expected_alpha_grad = alpha * (-log_prob - drq.target_entropy).mean()
     torch.manual_seed(1)  # the same action noise again
-    stats = {}
-    drq.actor_and_alpha_step(obs, stats)
+    stats = drq.actor_and_alpha_step(obs)
     for p, g in zip(drq.actor.parameters(), expected):
         assert torch.allclose(p.grad, g, atol=1e-6)
     assert drq.log_alpha.grad.item() == pytest.approx(expected_alpha_grad.item(), rel=1e-5)
