@@ -2,7 +2,7 @@
 # Learning Enhanced with Truncated Variance and Distillation Mutation", AAAI 2024). Read top to bottom: arguments,
 # networks, replay buffer, truncated-variance backup, SAC learner, population and distillation mutation, rollouts,
 # one generation, the training loop; below the "run machinery" ruler lives what a first reading may skip (argument
-# checks, checkpoints and resume, signals, NaN guard, tracking, logging and progress).
+# checks, --compile, checkpoints and resume, signals, the Q-bias diagnostic, NaN guard, tracking, logging, progress).
 # "Alg. 1 l.N" points at the paper's Algorithm 1, "eq. (N)" at its equations; README.md lists where we deviate.
 from __future__ import annotations  # lazy: the choices of --backup and --mutation are the tables below
 
@@ -154,11 +154,9 @@ class Args:
     cuda: bool = True
     """if toggled, cuda is used when available"""
     threads: int = 1
-    """torch CPU threads (0: torch's default, one per core); one suits these small networks beside other jobs
-    (README, Speed)"""
+    """torch CPU threads (0: torch's default, one per core); one suits these small networks (README, Speed)"""
     compile: bool = False
-    """compile the critic and actor/temperature steps (torch.compile, one graph for every batch size); CUDA graphs on
-    a GPU. Off by default: on a CPU it does not pay (README, Speed)"""
+    """compile the learner's two update steps (torch.compile; CUDA graphs on a GPU); off: no gain on a CPU (README)"""
     capture_video: bool = False
     """record videos of the evaluation episodes of the first evaluation env (under `videos/`)"""
     save_model: bool = False
@@ -311,17 +309,6 @@ class ReplayBuffer:
         self.size = min(self.size + len(obs), self.capacity)
         return idx
 
-    FIELDS = ("obs", "next_obs", "actions", "rewards", "terminated", "sigma_history", "sigma_count")
-
-    def state_dict(self) -> dict:
-        """The filled part only (cloned: saving a slice would save the whole preallocated storage)."""
-        return {"ptr": self.ptr, "size": self.size, **{k: getattr(self, k)[: self.size].clone() for k in self.FIELDS}}
-
-    def load_state_dict(self, state: dict) -> None:
-        for k in self.FIELDS:
-            getattr(self, k)[: state["size"]] = state[k].to(self.device)
-        self.ptr, self.size = state["ptr"], state["size"]
-
     def sample(self, batch_size: int):
         """`batch_size` transitions drawn uniformly, with their indices (the sigma rings they advance)."""
         idx = torch.randint(0, self.size, (batch_size,), device=self.device)
@@ -463,22 +450,6 @@ class EnsembleSAC:
         for key, value in stats.items():  # kept on the device: no host sync (and no op) until logging
             self.stats.setdefault(key, []).append(value)
 
-    def state_dict(self) -> dict:
-        modules = ("actor", "actor_target", "critic", "critic_target", "actor_optimizer", "critic_optimizer",
-                   "alpha_optimizer")
-        return {**{name: getattr(self, name).state_dict() for name in modules}, "log_alpha": self.log_alpha.detach(),
-                "num_updates": self.num_updates}
-
-    def load_state_dict(self, state: dict) -> None:
-        for name, value in state.items():
-            if name == "log_alpha":
-                with torch.no_grad():
-                    self.log_alpha.copy_(value)
-            elif name == "num_updates":
-                self.num_updates = value
-            else:
-                getattr(self, name).load_state_dict(value)
-
     def critic_step(self, obs, actions, rewards, next_obs, terminated, idx, next_noise, redq) -> dict:
         """Alg. 1 l.14-19: the TV target of the batch, one critic step on it."""
         args = self.args
@@ -519,13 +490,6 @@ class EnsembleSAC:
             self.alpha_optimizer.step()
         return stats
 
-    def pop_stats(self) -> dict:
-        """Means of the update statistics since the last call (logging's host syncs, one per statistic)."""
-        out = {key: float(torch.stack(values).mean()) for key, values in self.stats.items()}
-        out["losses/alpha"] = float(self.log_alpha.detach().exp())
-        self.stats = {}
-        return out
-
 
 # ---------------------------------------------------------------- population and distillation mutation
 class PerMemberAdam:
@@ -538,13 +502,6 @@ class PerMemberAdam:
         self.m = [torch.zeros_like(p) for p in self.params]
         self.v = [torch.zeros_like(p) for p in self.params]
         self.steps = torch.zeros(self.params[0].shape[0], device=self.params[0].device)
-
-    def state_dict(self) -> dict:
-        return {"m": self.m, "v": self.v, "steps": self.steps}
-
-    def load_state_dict(self, state: dict) -> None:
-        for mine, saved in zip(self.m + self.v + [self.steps], state["m"] + state["v"] + [state["steps"]]):
-            mine.copy_(saved)
 
     def reset(self, members) -> None:
         for m, v in zip(self.m, self.v):
@@ -674,7 +631,7 @@ def mutate(population: Actor, students, mutation: str, scale: float) -> torch.Te
     return size.sqrt()
 
 
-# ---------------------------------------------------------------- rollouts, evaluation, diagnostics
+# ---------------------------------------------------------------- rollouts and evaluation
 def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, buffer=None, on_step=None):
     """Step all `envs` side by side until each has finished `episodes_per_env` episodes or `frame_budget` frames are
     spent, so that one batched forward picks every env's action: `policy(obs [n_envs, obs_dim]) -> actions`.
@@ -743,35 +700,6 @@ def evaluate(actor: Actor, envs, device, members=None) -> float:
     """Mean return of deterministic episodes, one per evaluation env, played side by side."""
     returns, _, _ = play_episodes(envs, actor_policy(actor, device, deterministic=True, members=members))
     return float(np.mean([r[0] for r in returns]))
-
-
-@torch.no_grad()
-def q_bias(actor: Actor, critic: EnsembleCritic, env, gamma: float, device, generator=None):
-    """Paper Fig. 2 and 4: mean_k Q_k(s, a) minus the discounted Monte-Carlo return of the current (stochastic)
-    policy from each visited (s, a) of one episode. States closer to a time-limit cut than the horizon where
-    gamma^h < 0.01 are left out, since their return is truncated (gamma = 1: every state of a cut episode; gamma = 0:
-    none). The policy's noise comes from `generator`. Returns (bias, bias / |mean return|) or None."""
-    visited = []
-    on_step = lambda ids, obs, next_obs, actions, rewards, terminated: visited.append((obs[0], actions[0], rewards[0],
-                                                                                       terminated[0]))
-    play_episodes([env], actor_policy(actor, device, deterministic=False, generator=generator), on_step=on_step)
-    rewards = np.array([v[2] for v in visited])
-    returns, g = np.zeros(len(rewards)), 0.0
-    for t in reversed(range(len(rewards))):
-        g = rewards[t] + gamma * g
-        returns[t] = g
-    if visited[-1][3] or gamma == 0.0:
-        cut = 0
-    else:
-        cut = len(rewards) if gamma >= 1.0 else math.ceil(math.log(0.01) / math.log(gamma))
-    horizon = len(rewards) - cut
-    if horizon <= 0:
-        return None
-    obs = torch.as_tensor(np.stack([v[0] for v in visited[:horizon]]), device=device)
-    actions = torch.as_tensor(np.stack([v[1] for v in visited[:horizon]]), dtype=torch.float32, device=device)
-    q = critic(obs, actions).mean(0).cpu().numpy()
-    bias = float(np.mean(q - returns[:horizon]))
-    return bias, bias / max(abs(float(np.mean(returns[:horizon]))), 1e-6)
 
 
 # ---------------------------------------------------------------- one generation of the population
@@ -872,8 +800,7 @@ def main(args: Args) -> dict:
         compile_learner(sac)  # below the ruler: the same two steps through torch.compile
     population, distill_optimizer = None, None
     if args.pop_size:  # Alg. 1 l.4
-        population = Actor(args.pop_size, obs_dim, act_dim, args.actor_hidden, low, high, args.actor_log_std)
-        population.to(device)
+        population = Actor(args.pop_size, obs_dim, act_dim, args.actor_hidden, low, high, args.actor_log_std).to(device)
         distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
     rl_policy = actor_policy(sac.actor, device, deterministic=False)
     state = LoopState(next_eval=args.eval_freq or math.inf, next_bias=args.bias_eval_freq or math.inf,
@@ -932,8 +859,9 @@ def validate_args(args: Args) -> None:
             fail("--track needs wandb: pip install wandb (or drop --track)")
     sizes = dict(total_timesteps=1, buffer_size=1, batch_size=1, num_q=1, critic_hidden=1, critic_layers=1,
                  actor_hidden=1, sigma_history_len=2, episodes_per_member=1, distill_batch_size=1, eval_episodes=1,
-                 policy_frequency=1, target_frequency=0, tournament_size=1, redq_subset=1, num_elites=1, learning_starts=0, pop_size=0,
-                 distill_steps=0, eval_freq=0, bias_eval_freq=0, threads=0, print_freq=0, checkpoint_freq=0)
+                 policy_frequency=1, target_frequency=0, tournament_size=1, redq_subset=1, num_elites=1,
+                 learning_starts=0, pop_size=0, distill_steps=0, eval_freq=0, bias_eval_freq=0, threads=0, print_freq=0,
+                 checkpoint_freq=0)
     for name, least in sizes.items():
         if getattr(args, name) < least:
             fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; it must be at least {least}")
@@ -1097,6 +1025,48 @@ def model_state(sac: EnsembleSAC, population: Optional[Actor], elite, obs_dim, a
             "population": None if population is None else population.state_dict()}
 
 
+LEARNER_MODULES = ("actor", "actor_target", "critic", "critic_target", "actor_optimizer", "critic_optimizer",
+                   "alpha_optimizer")
+BUFFER_FIELDS = ("obs", "next_obs", "actions", "rewards", "terminated", "sigma_history", "sigma_count")
+
+
+def learner_state(sac: EnsembleSAC) -> dict:
+    return {**{name: getattr(sac, name).state_dict() for name in LEARNER_MODULES}, "log_alpha": sac.log_alpha.detach(),
+            "num_updates": sac.num_updates}
+
+
+def load_learner_state(sac: EnsembleSAC, state: dict) -> None:
+    for name, value in state.items():
+        if name == "log_alpha":
+            with torch.no_grad():
+                sac.log_alpha.copy_(value)
+        elif name == "num_updates":
+            sac.num_updates = value
+        else:
+            getattr(sac, name).load_state_dict(value)
+
+
+def buffer_state(buffer: ReplayBuffer) -> dict:
+    """The filled part only (cloned: saving a slice would save the whole preallocated storage)."""
+    return {"ptr": buffer.ptr, "size": buffer.size,
+            **{k: getattr(buffer, k)[: buffer.size].clone() for k in BUFFER_FIELDS}}
+
+
+def load_buffer_state(buffer: ReplayBuffer, state: dict) -> None:
+    for k in BUFFER_FIELDS:
+        getattr(buffer, k)[: state["size"]] = state[k].to(buffer.device)
+    buffer.ptr, buffer.size = state["ptr"], state["size"]
+
+
+def distill_optimizer_state(optimizer: PerMemberAdam) -> dict:
+    return {"m": optimizer.m, "v": optimizer.v, "steps": optimizer.steps}
+
+
+def load_distill_optimizer_state(optimizer: PerMemberAdam, state: dict) -> None:
+    for mine, saved in zip(optimizer.m + optimizer.v + [optimizer.steps], state["m"] + state["v"] + [state["steps"]]):
+        mine.copy_(saved)
+
+
 def random_states(rng: np.random.Generator, bias_generator: torch.Generator, envs) -> dict:
     """Every random state a run draws from: python, numpy (global and the EA's Generator), torch CPU and CUDA, the
     Q-bias generator, and each environment's np_random and action space."""
@@ -1201,13 +1171,52 @@ def evaluate_checkpoint(args: Args) -> dict:
     return result
 
 
+# ---- diagnostics: the critics' bias (paper Fig. 2 and 4), logging, the NaN guard
+@torch.no_grad()
+def q_bias(actor: Actor, critic: EnsembleCritic, env, gamma: float, device, generator=None):
+    """Paper Fig. 2 and 4: mean_k Q_k(s, a) minus the discounted Monte-Carlo return of the current (stochastic)
+    policy from each visited (s, a) of one episode. States closer to a time-limit cut than the horizon where
+    gamma^h < 0.01 are left out, since their return is truncated (gamma = 1: every state of a cut episode; gamma = 0:
+    none). The policy's noise comes from `generator`. Returns (bias, bias / |mean return|) or None."""
+    visited = []
+    on_step = lambda ids, obs, next_obs, actions, rewards, terminated: visited.append((obs[0], actions[0], rewards[0],
+                                                                                       terminated[0]))
+    play_episodes([env], actor_policy(actor, device, deterministic=False, generator=generator), on_step=on_step)
+    rewards = np.array([v[2] for v in visited])
+    returns, g = np.zeros(len(rewards)), 0.0
+    for t in reversed(range(len(rewards))):
+        g = rewards[t] + gamma * g
+        returns[t] = g
+    if visited[-1][3] or gamma == 0.0:
+        cut = 0
+    else:
+        cut = len(rewards) if gamma >= 1.0 else math.ceil(math.log(0.01) / math.log(gamma))
+    horizon = len(rewards) - cut
+    if horizon <= 0:
+        return None
+    obs = torch.as_tensor(np.stack([v[0] for v in visited[:horizon]]), device=device)
+    actions = torch.as_tensor(np.stack([v[1] for v in visited[:horizon]]), dtype=torch.float32, device=device)
+    q = critic(obs, actions).mean(0).cpu().numpy()
+    bias = float(np.mean(q - returns[:horizon]))
+    return bias, bias / max(abs(float(np.mean(returns[:horizon]))), 1e-6)
+
+
+def pop_stats(sac: EnsembleSAC) -> dict:
+    """Means of the update statistics since the last call (logging's host syncs, one per statistic)."""
+    out = {key: float(torch.stack(values).mean()) for key, values in sac.stats.items()}
+    out["losses/alpha"] = float(sac.log_alpha.detach().exp())
+    sac.stats = {}
+    return out
+
+
 def log_generation(writer: SummaryWriter, gen: Generation, generation: int, global_step: int) -> dict:
     scalars = {"ea/fitness_max": gen.fitness.max(), "ea/fitness_mean": gen.fitness.mean(),
                "ea/return_max": max(np.mean(r) for r in gen.returns), "ea/q_fitness": gen.q_fitness,
                "ea/mutation_size": gen.mutation_size.mean(), "ea/mutation_size_min": gen.mutation_size.min(),
                "ea/generation": generation}
     if gen.distill_loss_last is not None:
-        scalars.update({"ea/distill_loss": gen.distill_loss_last.mean(), "ea/teacher_is_rl": np.mean(~gen.teacher_is_elite),
+        scalars.update({"ea/distill_loss": gen.distill_loss_last.mean(),
+                        "ea/teacher_is_rl": np.mean(~gen.teacher_is_elite),
                         "ea/distill_loss_before": gen.distill_loss_first.mean()})
     scalars = {key: float(value) for key, value in scalars.items()}
     for key, value in scalars.items():
@@ -1354,11 +1363,11 @@ class RunMachinery:
         return model_state(self.sac, self.population, self.state.elite, self.obs_dim, self.act_dim, self.args)
 
     def restore(self, ckpt: dict) -> None:
-        self.sac.load_state_dict(ckpt["sac"])
-        self.buffer.load_state_dict(ckpt["buffer"])
+        load_learner_state(self.sac, ckpt["sac"])
+        load_buffer_state(self.buffer, ckpt["buffer"])
         if self.population is not None:
             self.population.load_state_dict(ckpt["population"])
-            self.distill_optimizer.load_state_dict(ckpt["distill_optimizer"])
+            load_distill_optimizer_state(self.distill_optimizer, ckpt["distill_optimizer"])
         set_random_states(ckpt["random_states"], self.rng, self.bias_generator, self.all_envs)
         loop = ckpt.get("loop") or {LEGACY_COUNTERS.get(k, k): v for k, v in ckpt["counters"].items()}
         for name, value in loop.items():
@@ -1366,10 +1375,11 @@ class RunMachinery:
 
     def save(self) -> None:
         write_checkpoint(self.run.checkpoint_path, {
-            **self.models(), "loop": asdict(self.state), "sac": self.sac.state_dict(),
-            "buffer": self.buffer.state_dict(),
+            **self.models(), "loop": asdict(self.state), "sac": learner_state(self.sac),
+            "buffer": buffer_state(self.buffer),
             "random_states": random_states(self.rng, self.bias_generator, self.all_envs),
-            "distill_optimizer": None if self.population is None else self.distill_optimizer.state_dict()})
+            "distill_optimizer": None if self.population is None else
+            distill_optimizer_state(self.distill_optimizer)})
 
     def guard(self, scalars: dict) -> None:
         stop_if_not_finite(scalars, self.state.frames, self.run.checkpoint_path, self.state.checkpoint_frame)
@@ -1377,7 +1387,7 @@ class RunMachinery:
     def finite(self, action: np.ndarray) -> np.ndarray:
         """Diverged weights: name the loss before the physics breaks on a non-finite action."""
         if not np.isfinite(action).all():
-            self.guard(self.sac.pop_stats())
+            self.guard(pop_stats(self.sac))
         return action
 
     def log_generation(self, gen: Generation) -> None:
@@ -1392,7 +1402,7 @@ class RunMachinery:
         at the end (so that a larger --total-timesteps can extend the run), exit on a signal. False at the end."""
         args, state, sac, writer = self.args, self.state, self.sac, self.writer
         if sac.stats:
-            stats = sac.pop_stats()
+            stats = pop_stats(sac)
             for key, value in stats.items():
                 writer.add_scalar(key, value, state.frames)
             if self.population is not None:  # the batch of the updates that paid for the population's frames

@@ -3,8 +3,8 @@
 # erltd_continuous.py: the ensemble, truncated-variance backup, population, fitness and distillation mutation keep
 # its names and lines; what differs is what pixels change (DMC env and rendering, conv encoder, random-shift
 # augmentation, frame-stack replay buffer, DrQ's target and critic averaging). Below the "run machinery" ruler lives
-# what a first reading may skip (argument checks, checkpoints and resume, signals, NaN guard, tracking, logging and
-# progress). "Alg. 1 l.N" points at the paper's Algorithm 1, "eq. (N)" at its equations; README.md lists where we
+# what a first reading may skip (argument checks, the DMC pixel environment, checkpoints and resume, signals, the
+# Q-bias diagnostic, NaN guard, tracking, logging and progress). "Alg. 1 l.N" points at the paper's Algorithm 1, "eq. (N)" at its equations; README.md lists where we
 # deviate.
 from __future__ import annotations  # lazy: the choices of --backup and --mutation are the tables below
 
@@ -187,75 +187,6 @@ class Args:
     """continue the run of this checkpoint (a checkpoint.pt or its run folder) in the same folder, with its arguments"""
 
 
-# ---------------------------------------------------------------- environment: DMC from pixels
-class DMCPixels:
-    """A DeepMind Control task seen through its camera: `frame_stack` rendered RGB frames stacked on the channel
-    axis (uint8 [3*stack, size, size]), `action_repeat` physics steps per agent step with their rewards summed, and
-    one render per agent step, after the repeat. The gymnasium-style step returns (obs, reward, terminated, truncated,
-    info): a last step with discount 0 is a terminal state (terminated), any other last step or the
-    `episode_frames`-th agent step a time-out (truncated, the target bootstraps)."""
-
-    def __init__(self, env_id: str, seed: int, action_repeat: int = 0, frame_stack: int = 3, size: int = 84,
-                 fast_render: bool = False, extra_agent_steps: int = 0):
-        domain, task = parse_env_id(env_id)
-        self.env = import_suite().load(domain, task, task_kwargs={"random": seed})
-        if extra_agent_steps:  # the Q-bias env: its episodes run on past the time limit (Monte-Carlo tails)
-            limit = getattr(self.env, "_step_limit", math.inf)
-            self.env = import_suite().load(domain, task, task_kwargs={"random": seed, "time_limit": (
-                (limit if math.isfinite(limit) else 1000) + extra_agent_steps * (action_repeat or ACTION_REPEAT.get(
-                    domain, 1))) * self.env.control_timestep()})
-        self.action_repeat = action_repeat or ACTION_REPEAT.get(domain, 1)
-        self.size, self.camera_id = size, CAMERA_ID.get(domain, 0)
-        spec = self.env.action_spec()
-        self.action_low, self.action_high = spec.minimum.astype(np.float32), spec.maximum.astype(np.float32)
-        self.frames = collections.deque(maxlen=frame_stack)
-        self.camera = None
-        if fast_render:  # MSAA off must come before the first render; one camera (and scene) for every frame
-            import mujoco
-            from dm_control.mujoco.engine import Camera
-
-            self.env.physics.model.vis.quality.offsamples = 0
-            self.camera = Camera(self.env.physics, size, size, self.camera_id)
-            self.camera._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-            self.camera._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        # agent steps per episode; a task without a time limit (dm_control's private _step_limit absent or infinite)
-        # is cut at the suite's usual 1000 physics steps, so that a population's generation ends
-        step_limit = getattr(self.env, "_step_limit", math.inf)
-        self.episode_frames = int(round(step_limit if math.isfinite(step_limit) else 1000)) // self.action_repeat
-
-    def render(self) -> np.ndarray:
-        if self.camera is not None:
-            return self.camera.render().transpose(2, 0, 1).copy()
-        return self.env.physics.render(self.size, self.size, camera_id=self.camera_id).transpose(2, 0, 1).copy()
-
-    def reset(self):
-        self.env.reset()
-        self.t, frame = 0, self.render()
-        for _ in range(self.frames.maxlen):
-            self.frames.append(frame)
-        return np.concatenate(self.frames), {}
-
-    def step(self, action):
-        if not np.isfinite(action).all():
-            fail("a policy's action is not finite (its weights diverged): lower the learning rates")
-        reward = 0.0
-        for _ in range(self.action_repeat):
-            time_step = self.env.step(action)
-            reward += time_step.reward or 0.0
-            if time_step.last():
-                break
-        self.frames.append(self.render())
-        self.t += 1
-        terminated = time_step.last() and time_step.discount == 0  # dm_env: a termination has discount 0
-        truncated = not terminated and (time_step.last() or self.t >= self.episode_frames)
-        return np.concatenate(self.frames), reward, terminated, truncated, {}
-
-    def close(self):
-        if self.camera is not None:
-            self.camera._render_context = None
-        self.env.close()
-
-
 # ---------------------------------------------------------------- networks
 class EnsembleLinear(nn.Module):
     """n independent linear layers in one module (weight [n, in, out]): one batched matmul serves all n members."""
@@ -436,11 +367,6 @@ class FrameStackReplayBuffer:
         self.ptr, self.size, self.frame_ptr, self.frames_filled = 0, 0, 0, 0
         self.stream_stack: dict = {}  # the frame indices of each env's current observation
 
-    def nbytes(self) -> int:
-        return sum(t.numel() * t.element_size() for t in (self.frames, self.obs_frames, self.next_obs_frames,
-                                                           self.actions, self.rewards, self.terminated,
-                                                           self.sigma_history, self.sigma_count))
-
     def _store_frame(self, frame) -> int:
         index = self.frame_ptr
         self.frames[index] = torch.as_tensor(frame).to(self.device)
@@ -467,23 +393,6 @@ class FrameStackReplayBuffer:
         self.ptr = (self.ptr + len(obs)) % self.capacity
         self.size = min(self.size + len(obs), self.capacity)
         return idx.to(self.device)
-
-    FIELDS = ("obs_frames", "next_obs_frames", "actions", "rewards", "terminated", "sigma_history", "sigma_count")
-
-    def state_dict(self) -> dict:
-        """The filled part only (cloned: saving a slice would save the whole preallocated storage)."""
-        return {"ptr": self.ptr, "size": self.size, "frame_ptr": self.frame_ptr, "frames_filled": self.frames_filled,
-                "stream_stack": dict(self.stream_stack),  # a full ring is saved as it is (no 2 GB copy)
-                "frames": self.frames if self.frames_filled == self.frame_capacity else
-                self.frames[: self.frames_filled].clone(),
-                **{k: getattr(self, k)[: self.size].clone() for k in self.FIELDS}}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.frames[: state["frames_filled"]] = state["frames"]
-        for k in self.FIELDS:
-            getattr(self, k)[: state["size"]] = state[k].to(getattr(self, k).device)
-        self.ptr, self.size, self.frame_ptr = state["ptr"], state["size"], state["frame_ptr"]
-        self.frames_filled, self.stream_stack = state["frames_filled"], dict(state["stream_stack"])
 
     def stacked(self, frame_indices: torch.Tensor) -> torch.Tensor:
         """uint8 observations [n, stack*channels, h, w] from frame indices [n, stack]."""
@@ -690,28 +599,6 @@ class EnsembleDrQ:
             self.alpha_optimizer.step()
         return stats
 
-    def pop_stats(self) -> dict:
-        """Means of the update statistics since the last call (logging's host syncs, one per statistic)."""
-        out = {key: float(torch.stack(values).mean()) for key, values in self.stats.items()}
-        out["losses/alpha"] = float(self.log_alpha.detach().exp())
-        self.stats = {}
-        return out
-
-    def state_dict(self) -> dict:
-        modules = ("actor", "critic", "critic_target", "actor_optimizer", "critic_optimizer", "alpha_optimizer")
-        return {**{name: getattr(self, name).state_dict() for name in modules}, "log_alpha": self.log_alpha.detach(),
-                "num_updates": self.num_updates}
-
-    def load_state_dict(self, state: dict) -> None:
-        for name, value in state.items():
-            if name == "log_alpha":
-                with torch.no_grad():
-                    self.log_alpha.copy_(value)
-            elif name == "num_updates":
-                self.num_updates = value
-            else:
-                getattr(self, name).load_state_dict(value)
-
 
 # ---------------------------------------------------------------- population and distillation mutation
 class PerMemberAdam:
@@ -724,13 +611,6 @@ class PerMemberAdam:
         self.m = [torch.zeros_like(p) for p in self.params]
         self.v = [torch.zeros_like(p) for p in self.params]
         self.steps = torch.zeros(self.params[0].shape[0], device=self.params[0].device)
-
-    def state_dict(self) -> dict:
-        return {"m": self.m, "v": self.v, "steps": self.steps}
-
-    def load_state_dict(self, state: dict) -> None:
-        for mine, saved in zip(self.m + self.v + [self.steps], state["m"] + state["v"] + [state["steps"]]):
-            mine.copy_(saved)
 
     def reset(self, members) -> None:
         for m, v in zip(self.m, self.v):
@@ -864,7 +744,7 @@ def mutate(population: Actor, students, mutation: str, scale: float) -> torch.Te
     return size.sqrt()
 
 
-# ---------------------------------------------------------------- rollouts, evaluation
+# ---------------------------------------------------------------- rollouts and evaluation
 def play_episodes(envs, policy, episodes_per_env=1, step_budget=None, buffer=None, on_step=None):
     """Step all `envs` side by side until each has finished `episodes_per_env` episodes or `step_budget` agent
     steps are spent, so that one batched forward picks every env's action: `policy(obs [n_envs, ...]) -> actions`.
@@ -938,41 +818,6 @@ def evaluate(actor: Actor, encode, envs, device, members=None) -> float:
     """Mean return of deterministic episodes, one per evaluation env, played side by side."""
     returns, _, _ = play_episodes(envs, actor_policy(actor, encode, device, deterministic=True, members=members))
     return float(np.mean([r[0] for r in returns]))
-
-
-@torch.no_grad()
-def q_bias(actor: Actor, critic: EnsembleCritic, encode, env, gamma: float, device, generator=None, keep=None):
-    """Paper Fig. 2 and 4: mean_k Q_k(s, a) minus the discounted Monte-Carlo return of the current (stochastic)
-    policy from each visited (s, a) of one episode. States closer to a time-limit cut than the horizon where
-    gamma^h < 0.01 are left out, since their return is truncated (gamma = 1: every state of a cut episode; gamma = 0:
-    none); DMC's episodes are shorter than that horizon, so `env` runs on past the time limit and only the first
-    `keep` states (a training episode) are measured. The policy's noise comes from `generator`. Returns
-    (bias, bias / |mean return|) or None."""
-    visited = []
-    on_step = lambda ids, obs, next_obs, actions, rewards, terminated, first: visited.append(
-        (obs[0], actions[0], rewards[0], terminated[0]))
-    play_episodes([env], actor_policy(actor, encode, device, deterministic=False, generator=generator),
-                  on_step=on_step)
-    rewards = np.array([v[2] for v in visited])
-    returns, g = np.zeros(len(rewards)), 0.0
-    for t in reversed(range(len(rewards))):
-        g = rewards[t] + gamma * g
-        returns[t] = g
-    if visited[-1][3] or gamma == 0.0:
-        cut = 0
-    else:
-        cut = len(rewards) if gamma >= 1.0 else math.ceil(math.log(0.01) / math.log(gamma))
-    horizon = min(len(rewards) - cut, keep or len(rewards))
-    if horizon <= 0:
-        return None
-    q = []
-    for start in range(0, horizon, 256):  # the critic on at most 256 frame stacks at a time
-        rows = visited[start:min(start + 256, horizon)]
-        obs = torch.as_tensor(np.stack([v[0] for v in rows]), device=device)
-        actions = torch.as_tensor(np.stack([v[1] for v in rows]), dtype=torch.float32, device=device)
-        q.append(critic(obs, actions).mean(0).cpu().numpy())
-    bias = float(np.mean(np.concatenate(q) - returns[:horizon]))
-    return bias, bias / max(abs(float(np.mean(returns[:horizon]))), 1e-6)
 
 
 # ---------------------------------------------------------------- one generation of the population
@@ -1141,8 +986,8 @@ def validate_args(args: Args) -> None:
     sizes = dict(total_timesteps=1, buffer_size=1, batch_size=1, num_q=1, critic_hidden=1, critic_layers=1,
                  actor_hidden=1, sigma_history_len=2, episodes_per_member=1, distill_batch_size=1, eval_episodes=1,
                  policy_frequency=1, tournament_size=1, redq_subset=1, num_elites=1, learning_starts=-1, pop_size=0,
-                 distill_steps=0, eval_freq=0, bias_eval_freq=0, threads=0, print_freq=0, checkpoint_freq=0, action_repeat=0, frame_stack=1,
-                 image_size=16, feature_dim=1, num_augmentations=1)
+                 distill_steps=0, eval_freq=0, bias_eval_freq=0, threads=0, print_freq=0, checkpoint_freq=0,
+                 action_repeat=0, frame_stack=1, image_size=16, feature_dim=1, num_augmentations=1)
     for name, least in sizes.items():
         if getattr(args, name) < least:
             fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; it must be at least {least}")
@@ -1208,6 +1053,7 @@ def keep_freed_memory_in_the_heap() -> None:
         pass
 
 
+# ---- the environment: a DMC task from pixels, rendered with MuJoCo's GL
 def gl_failure(error: Exception) -> str:
     return (f"cannot render with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r} ({type(error).__name__}: {error}); "
             f"install Mesa (apt-get install libegl1 libgl1, or libosmesa6 for osmesa) and set MUJOCO_GL=egl or osmesa")
@@ -1235,6 +1081,74 @@ def parse_env_id(env_id: str):
     if task not in tasks:
         fail(f"unknown task {task!r} for domain {domain} in --env-id {env_id}; tasks: {', '.join(tasks)}")
     return domain, task
+
+
+class DMCPixels:
+    """A DeepMind Control task seen through its camera: `frame_stack` rendered RGB frames stacked on the channel
+    axis (uint8 [3*stack, size, size]), `action_repeat` physics steps per agent step with their rewards summed, and
+    one render per agent step, after the repeat. The gymnasium-style step returns (obs, reward, terminated, truncated,
+    info): a last step with discount 0 is a terminal state (terminated), any other last step or the
+    `episode_frames`-th agent step a time-out (truncated, the target bootstraps)."""
+
+    def __init__(self, env_id: str, seed: int, action_repeat: int = 0, frame_stack: int = 3, size: int = 84,
+                 fast_render: bool = False, extra_agent_steps: int = 0):
+        domain, task = parse_env_id(env_id)
+        self.env = import_suite().load(domain, task, task_kwargs={"random": seed})
+        if extra_agent_steps:  # the Q-bias env: its episodes run on past the time limit (Monte-Carlo tails)
+            limit = getattr(self.env, "_step_limit", math.inf)
+            self.env = import_suite().load(domain, task, task_kwargs={"random": seed, "time_limit": (
+                (limit if math.isfinite(limit) else 1000) + extra_agent_steps * (action_repeat or ACTION_REPEAT.get(
+                    domain, 1))) * self.env.control_timestep()})
+        self.action_repeat = action_repeat or ACTION_REPEAT.get(domain, 1)
+        self.size, self.camera_id = size, CAMERA_ID.get(domain, 0)
+        spec = self.env.action_spec()
+        self.action_low, self.action_high = spec.minimum.astype(np.float32), spec.maximum.astype(np.float32)
+        self.frames = collections.deque(maxlen=frame_stack)
+        self.camera = None
+        if fast_render:  # MSAA off must come before the first render; one camera (and scene) for every frame
+            import mujoco
+            from dm_control.mujoco.engine import Camera
+
+            self.env.physics.model.vis.quality.offsamples = 0
+            self.camera = Camera(self.env.physics, size, size, self.camera_id)
+            self.camera._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+            self.camera._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        # agent steps per episode; a task without a time limit (dm_control's private _step_limit absent or infinite)
+        # is cut at the suite's usual 1000 physics steps, so that a population's generation ends
+        step_limit = getattr(self.env, "_step_limit", math.inf)
+        self.episode_frames = int(round(step_limit if math.isfinite(step_limit) else 1000)) // self.action_repeat
+
+    def render(self) -> np.ndarray:
+        if self.camera is not None:
+            return self.camera.render().transpose(2, 0, 1).copy()
+        return self.env.physics.render(self.size, self.size, camera_id=self.camera_id).transpose(2, 0, 1).copy()
+
+    def reset(self):
+        self.env.reset()
+        self.t, frame = 0, self.render()
+        for _ in range(self.frames.maxlen):
+            self.frames.append(frame)
+        return np.concatenate(self.frames), {}
+
+    def step(self, action):
+        if not np.isfinite(action).all():
+            fail("a policy's action is not finite (its weights diverged): lower the learning rates")
+        reward = 0.0
+        for _ in range(self.action_repeat):
+            time_step = self.env.step(action)
+            reward += time_step.reward or 0.0
+            if time_step.last():
+                break
+        self.frames.append(self.render())
+        self.t += 1
+        terminated = time_step.last() and time_step.discount == 0  # dm_env: a termination has discount 0
+        truncated = not terminated and (time_step.last() or self.t >= self.episode_frames)
+        return np.concatenate(self.frames), reward, terminated, truncated, {}
+
+    def close(self):
+        if self.camera is not None:
+            self.camera._render_context = None
+        self.env.close()
 
 
 def make_env(args: Args, seed: int, video_dir: Optional[str] = None, extra_agent_steps: int = 0) -> DMCPixels:
@@ -1329,6 +1243,57 @@ def model_state(drq: EnsembleDrQ, population: Optional[Actor], elite, obs_shape,
             "population": None if population is None else population.state_dict()}
 
 
+LEARNER_MODULES = ("actor", "critic", "critic_target", "actor_optimizer", "critic_optimizer", "alpha_optimizer")
+BUFFER_FIELDS = ("obs_frames", "next_obs_frames", "actions", "rewards", "terminated", "sigma_history", "sigma_count")
+
+
+def learner_state(drq: EnsembleDrQ) -> dict:
+    return {**{name: getattr(drq, name).state_dict() for name in LEARNER_MODULES}, "log_alpha": drq.log_alpha.detach(),
+            "num_updates": drq.num_updates}
+
+
+def load_learner_state(drq: EnsembleDrQ, state: dict) -> None:
+    for name, value in state.items():
+        if name == "log_alpha":
+            with torch.no_grad():
+                drq.log_alpha.copy_(value)
+        elif name == "num_updates":
+            drq.num_updates = value
+        else:
+            getattr(drq, name).load_state_dict(value)
+
+
+def buffer_state(buffer: FrameStackReplayBuffer) -> dict:
+    """The filled part only (cloned: saving a slice would save the whole preallocated storage)."""
+    return {"ptr": buffer.ptr, "size": buffer.size, "frame_ptr": buffer.frame_ptr,
+            "frames_filled": buffer.frames_filled,
+            "stream_stack": dict(buffer.stream_stack),  # a full ring is saved as it is (no 2 GB copy)
+            "frames": buffer.frames if buffer.frames_filled == buffer.frame_capacity else
+            buffer.frames[: buffer.frames_filled].clone(),
+            **{k: getattr(buffer, k)[: buffer.size].clone() for k in BUFFER_FIELDS}}
+
+
+def load_buffer_state(buffer: FrameStackReplayBuffer, state: dict) -> None:
+    buffer.frames[: state["frames_filled"]] = state["frames"]
+    for k in BUFFER_FIELDS:
+        getattr(buffer, k)[: state["size"]] = state[k].to(getattr(buffer, k).device)
+    buffer.ptr, buffer.size, buffer.frame_ptr = state["ptr"], state["size"], state["frame_ptr"]
+    buffer.frames_filled, buffer.stream_stack = state["frames_filled"], dict(state["stream_stack"])
+
+
+def buffer_bytes(buffer: FrameStackReplayBuffer) -> int:
+    return sum(getattr(buffer, k).numel() * getattr(buffer, k).element_size() for k in ("frames",) + BUFFER_FIELDS)
+
+
+def distill_optimizer_state(optimizer: PerMemberAdam) -> dict:
+    return {"m": optimizer.m, "v": optimizer.v, "steps": optimizer.steps}
+
+
+def load_distill_optimizer_state(optimizer: PerMemberAdam, state: dict) -> None:
+    for mine, saved in zip(optimizer.m + optimizer.v + [optimizer.steps], state["m"] + state["v"] + [state["steps"]]):
+        mine.copy_(saved)
+
+
 def task_random(env) -> np.random.RandomState:
     """The DMC task's own random state (episode initialisation), under any wrapper."""
     while not isinstance(env, DMCPixels):
@@ -1341,7 +1306,8 @@ def random_states(rng: np.random.Generator, bias_generator: torch.Generator, env
     Q-bias generator, and each DMC task's random state."""
     as_lists = lambda state: (state[0], state[1].tolist(), *state[2:])
     return {"python": random.getstate(), "numpy": as_lists(np.random.get_state()), "rng": rng.bit_generator.state,
-            "torch": torch.get_rng_state(), "bias": bias_generator.get_state(), "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+            "torch": torch.get_rng_state(), "bias": bias_generator.get_state(),
+            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
             "envs": [as_lists(task_random(env).get_state()) for env in envs]}
 
 
@@ -1442,13 +1408,58 @@ def evaluate_checkpoint(args: Args) -> dict:
     return result
 
 
+# ---- diagnostics: the critics' bias (paper Fig. 2 and 4), logging, the NaN guard
+@torch.no_grad()
+def q_bias(actor: Actor, critic: EnsembleCritic, encode, env, gamma: float, device, generator=None, keep=None):
+    """Paper Fig. 2 and 4: mean_k Q_k(s, a) minus the discounted Monte-Carlo return of the current (stochastic)
+    policy from each visited (s, a) of one episode. States closer to a time-limit cut than the horizon where
+    gamma^h < 0.01 are left out, since their return is truncated (gamma = 1: every state of a cut episode; gamma = 0:
+    none); DMC's episodes are shorter than that horizon, so `env` runs on past the time limit and only the first
+    `keep` states (a training episode) are measured. The policy's noise comes from `generator`. Returns
+    (bias, bias / |mean return|) or None."""
+    visited = []
+    on_step = lambda ids, obs, next_obs, actions, rewards, terminated, first: visited.append(
+        (obs[0], actions[0], rewards[0], terminated[0]))
+    play_episodes([env], actor_policy(actor, encode, device, deterministic=False, generator=generator),
+                  on_step=on_step)
+    rewards = np.array([v[2] for v in visited])
+    returns, g = np.zeros(len(rewards)), 0.0
+    for t in reversed(range(len(rewards))):
+        g = rewards[t] + gamma * g
+        returns[t] = g
+    if visited[-1][3] or gamma == 0.0:
+        cut = 0
+    else:
+        cut = len(rewards) if gamma >= 1.0 else math.ceil(math.log(0.01) / math.log(gamma))
+    horizon = min(len(rewards) - cut, keep or len(rewards))
+    if horizon <= 0:
+        return None
+    q = []
+    for start in range(0, horizon, 256):  # the critic on at most 256 frame stacks at a time
+        rows = visited[start:min(start + 256, horizon)]
+        obs = torch.as_tensor(np.stack([v[0] for v in rows]), device=device)
+        actions = torch.as_tensor(np.stack([v[1] for v in rows]), dtype=torch.float32, device=device)
+        q.append(critic(obs, actions).mean(0).cpu().numpy())
+    bias = float(np.mean(np.concatenate(q) - returns[:horizon]))
+    return bias, bias / max(abs(float(np.mean(returns[:horizon]))), 1e-6)
+
+
+def pop_stats(drq: EnsembleDrQ) -> dict:
+    """Means of the update statistics since the last call (logging's host syncs, one per statistic)."""
+    out = {key: float(torch.stack(values).mean()) for key, values in drq.stats.items()}
+    out["losses/alpha"] = float(drq.log_alpha.detach().exp())
+    drq.stats = {}
+    return out
+
+
 def log_generation(writer: SummaryWriter, gen: Generation, generation: int, global_step: int) -> dict:
     scalars = {"ea/fitness_max": gen.fitness.max(), "ea/fitness_mean": gen.fitness.mean(),
                "ea/return_max": max(np.mean(r) for r in gen.returns), "ea/q_fitness": gen.q_fitness,
                "ea/mutation_size": gen.mutation_size.mean(), "ea/mutation_size_min": gen.mutation_size.min(),
                "ea/generation": generation}
     if gen.distill_loss_last is not None:
-        scalars.update({"ea/distill_loss": gen.distill_loss_last.mean(), "ea/teacher_is_rl": np.mean(~gen.teacher_is_elite),
+        scalars.update({"ea/distill_loss": gen.distill_loss_last.mean(),
+                        "ea/teacher_is_rl": np.mean(~gen.teacher_is_elite),
                         "ea/distill_loss_before": gen.distill_loss_first.mean()})
     scalars = {key: float(value) for key, value in scalars.items()}
     for key, value in scalars.items():
@@ -1577,7 +1588,8 @@ class RunMachinery:
         if learning_starts >= args.total_timesteps:
             print(f"note: --learning-starts {learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
                   f"plays random actions only (one update at most, at its last frame)", flush=True)
-        print(f"replay buffer: {buffer.nbytes():,} bytes ({buffer.nbytes() / 2 ** 30:.2f} GiB) for {args.buffer_size} "
+        nbytes = buffer_bytes(buffer)
+        print(f"replay buffer: {nbytes:,} bytes ({nbytes / 2 ** 30:.2f} GiB) for {args.buffer_size} "
               f"transitions ({buffer.frame_capacity} frames); action repeat {self.repeat}", flush=True)
         self.bias_generator = torch.Generator(device=device).manual_seed(args.seed + 20_000)  # not training's
         bias_tail = math.ceil(math.log(0.01) / math.log(args.gamma)) if 0 < args.gamma < 1 else 0  # gamma^tail = 1%
@@ -1593,7 +1605,7 @@ class RunMachinery:
         if run.ckpt is None:
             self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(
                 f"|{k}|{v}|" for k, v in vars(args).items()))
-            self.writer.add_scalar("charts/buffer_bytes", buffer.nbytes(), 0)
+            self.writer.add_scalar("charts/buffer_bytes", buffer_bytes(buffer), 0)
         self.start = (state.frames, time.time())  # frames/s of this process's frames (a resumed run's too)
         self.learning_start = None  # (frames, seconds) at the first frame of the learning phase: learning_sps
         self.learning_mark, self.boundary_mark = None, None  # generation boundaries of the learning phase: progress
@@ -1603,11 +1615,11 @@ class RunMachinery:
         return model_state(self.drq, self.population, self.state.elite, self.obs_shape, self.act_dim, self.args)
 
     def restore(self, ckpt: dict) -> None:
-        self.drq.load_state_dict(ckpt["drq"])
-        self.buffer.load_state_dict(ckpt["buffer"])
+        load_learner_state(self.drq, ckpt["drq"])
+        load_buffer_state(self.buffer, ckpt["buffer"])
         if self.population is not None:
             self.population.load_state_dict(ckpt["population"])
-            self.distill_optimizer.load_state_dict(ckpt["distill_optimizer"])
+            load_distill_optimizer_state(self.distill_optimizer, ckpt["distill_optimizer"])
         set_random_states(ckpt["random_states"], self.rng, self.bias_generator, self.all_envs)
         loop = ckpt.get("loop") or {LEGACY_COUNTERS.get(k, k): v for k, v in ckpt["counters"].items()}
         for name, value in loop.items():
@@ -1615,10 +1627,11 @@ class RunMachinery:
 
     def save(self) -> None:
         write_checkpoint(self.run.checkpoint_path, {
-            **self.models(), "loop": asdict(self.state), "drq": self.drq.state_dict(),
-            "buffer": self.buffer.state_dict(),
+            **self.models(), "loop": asdict(self.state), "drq": learner_state(self.drq),
+            "buffer": buffer_state(self.buffer),
             "random_states": random_states(self.rng, self.bias_generator, self.all_envs),
-            "distill_optimizer": None if self.population is None else self.distill_optimizer.state_dict()})
+            "distill_optimizer": None if self.population is None else
+            distill_optimizer_state(self.distill_optimizer)})
         print(f"checkpoint at frame {self.state.frames}: {self.run.checkpoint_path} "
               f"({os.path.getsize(self.run.checkpoint_path):,} bytes)", flush=True)
 
@@ -1628,7 +1641,7 @@ class RunMachinery:
     def finite(self, action: np.ndarray) -> np.ndarray:
         """Diverged weights: name the loss before the physics breaks on a non-finite action."""
         if not np.isfinite(action).all():
-            self.guard(self.drq.pop_stats())
+            self.guard(pop_stats(self.drq))
         return action
 
     def log_generation(self, gen: Generation) -> None:
@@ -1643,7 +1656,7 @@ class RunMachinery:
         at the end (so that a larger --total-timesteps can extend the run), exit on a signal. False at the end."""
         args, state, drq, writer = self.args, self.state, self.drq, self.writer
         if drq.stats:
-            stats = drq.pop_stats()
+            stats = pop_stats(drq)
             for key, value in stats.items():
                 writer.add_scalar(key, value, state.frames)
             if self.population is not None:  # the batch of the updates that paid for the population's frames
@@ -1715,7 +1728,7 @@ class RunMachinery:
         summary = {"frames": state.frames, "rl_frames": state.rl_frames, "population_frames": state.population_frames,
                    "generations": state.generation, "updates": self.drq.num_updates, "learning_sps": learning_sps,
                    "final_return": state.last_eval, "eval_history": state.eval_history, "run_name": self.run.name,
-                   "action_repeat": self.repeat, "buffer_bytes": self.buffer.nbytes()}
+                   "action_repeat": self.repeat, "buffer_bytes": buffer_bytes(self.buffer)}
         if args.save_model:
             path = os.path.join(self.run.dir, "erltd.pt")
             write_checkpoint(path, self.models())

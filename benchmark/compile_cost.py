@@ -93,7 +93,8 @@ def main():
     eager, compiled = learner(False), learner(True)
     lines = [f"--compile on 256 x 2 critics, K = 4; {datetime.date.today()}, {platform.machine()}, "
              f"{os.cpu_count()} cores, {args.threads} torch thread(s), torch {torch.__version__}", "",
-             "| batch | first 2 updates, s (compiling the steps if the graph is new) | eager ms/update | compiled ms/update |"
+             "| batch | first 2 updates, s (compiling the steps if the graph is new) | eager ms/update |"
+             " compiled ms/update |"
              " speed-up | updates to pay back |", "|-|-|-|-|-|-|"]
     for batch in args.batch_sizes:
         start = time.perf_counter()

@@ -27,7 +27,6 @@ correctness step on CPU against CPU.
 """
 import argparse
 import contextlib
-import copy
 import datetime
 import importlib
 import importlib.metadata
@@ -232,7 +231,7 @@ def compare_update(part: str, device: str) -> dict:
             torch.manual_seed(1)
             for _ in range(2):
                 learner.update(learner.args.batch_size)
-        stats = learner.pop_stats()
+        stats = {key: float(torch.stack(values).mean()) for key, values in learner.stats.items()}
         weights = [p.detach().cpu().double() for m in modules for p in m.state_dict().values()]
         results.append((stats, weights + [learner.log_alpha.detach().cpu().double().reshape(1)],
                         learner.buffer.sigma_history.cpu()))
