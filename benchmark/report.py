@@ -8,7 +8,8 @@ Finds every TensorBoard run below the given folders (any depth; a run's name is 
   curves.png   learning curves, one panel per env, mean and +/- std shading over seeds per variant, x in frames
                (paper Fig. 6 style);
   table.md     mean +/- std of `--tag` (eval/return) at the chosen frame counts per env and variant (paper
-               Table 1 style), then frames/s per variant (the runs' last `charts/SPS`).
+               Table 1 style), then frames/s per variant (the runs' last `charts/SPS`; with --learning-from F,
+               also frames/s from frame F on, from the event times of the `--tag` points at or past F);
   aggregate.md the field's statistics (rliable: Agarwal et al. 2021) at each frame count: per env and variant the
                interquartile mean (IQM) over seeds with a 95% stratified-bootstrap confidence interval; over envs,
                the IQM of scores normalised per env by the `--reference` variant's mean there, and the probability
@@ -75,7 +76,8 @@ def history_scalars(history, tags):
     for tag in tags:
         points = [(r["frames"], r[HISTORY_KEYS[tag]]) for r in history if HISTORY_KEYS.get(tag, "") in r]
         if points:
-            out[tag] = (np.array([p[0] for p in points], dtype=float), np.array([p[1] for p in points], dtype=float))
+            out[tag] = (np.array([p[0] for p in points], dtype=float), np.array([p[1] for p in points], dtype=float),
+                        None)  # no wall times
     return out
 
 
@@ -85,8 +87,8 @@ def load_scalars(path, tags):
     events = EventAccumulator(path, size_guidance={"scalars": 0})
     events.Reload()
     available = set(events.Tags().get("scalars", []))
-    return {tag: (np.array([e.step for e in events.Scalars(tag)], dtype=float),
-                  np.array([e.value for e in events.Scalars(tag)], dtype=float)) for tag in tags if tag in available}
+    return {tag: tuple(np.array([getattr(e, field) for e in events.Scalars(tag)], dtype=float)
+                       for field in ("step", "value", "wall_time")) for tag in tags if tag in available}
 
 
 def collect(folders, tag, frames, window=0):
@@ -99,9 +101,10 @@ def collect(folders, tag, frames, window=0):
         if tag not in scalars:
             skipped.append((run["path"], f"no {tag} scalars"))
             continue
-        steps, values = scalars[tag]
+        steps, values, wall_times = scalars[tag]
         order = np.argsort(steps, kind="stable")
         run["steps"], run["values"] = steps[order], values[order]
+        run["wall_times"] = None if wall_times is None else wall_times[order]
         if len(run["steps"]) < 2:
             skipped.append((run["path"], f"too short: {len(run['steps'])} {tag} point(s)"))
             continue
@@ -142,12 +145,29 @@ def score_table(groups, frames, tag, window=0, digits=1):
     return [f"Mean ± std over seeds of `{tag}` (population std, n seeds{how})", ""] + lines
 
 
-def speed_table(groups):
-    lines = ["| env | variant | frames/s (mean ± std over seeds, whole run) |", "|-|-|-|"]
+def rate_from(run, frame):
+    """Frames per second of wall time from the run's first point at or past `frame` to its last (the points' event
+    times: each code's own evaluations included), or None (no wall times, or fewer than two points there)."""
+    if run.get("wall_times") is None:
+        return None
+    past = run["steps"] >= frame
+    steps, walls = run["steps"][past], run["wall_times"][past]
+    if len(steps) < 2 or walls[-1] <= walls[0]:
+        return None
+    return float((steps[-1] - steps[0]) / (walls[-1] - walls[0]))
+
+
+def speed_table(groups, learning_from=None):
+    """frames/s per variant: the runs' last charts/SPS (whole run) and, with `learning_from`, the rate_from it on."""
+    extra = [] if learning_from is None else [f"frames/s from {learning_from:,} frames on (event times)"]
+    lines = ["| env | variant | " + " | ".join(["frames/s (mean ± std over seeds, whole run)"] + extra) + " |",
+             "|-|-|-|" + "-|" * len(extra)]
+    cell = lambda v: f"{np.mean(v):.1f} ± {np.std(v):.1f}" if v else "—"
     for (env, variant), members in sorted(groups.items()):
-        sps = [run["sps"] for run in members if "sps" in run]
-        lines.append(f"| {env} | {variant} | {np.mean(sps):.1f} ± {np.std(sps):.1f} |" if sps
-                     else f"| {env} | {variant} | — |")
+        cells = [cell([run["sps"] for run in members if "sps" in run])]
+        if learning_from is not None:
+            cells.append(cell([r for r in (rate_from(run, learning_from) for run in members) if r is not None]))
+        lines.append(f"| {env} | {variant} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -279,6 +299,8 @@ def main(argv=None):
     parser.add_argument("--out", help="where curves.png and table.md go (default: the first folder)")
     parser.add_argument("--reference", default="sac", help="the variant that normalises scores in aggregate.md")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap samples of each confidence interval")
+    parser.add_argument("--learning-from", type=int, metavar="FRAME",
+                        help="add frames/s from FRAME on (e.g. the learning phase), from the --tag points' event times")
     args = parser.parse_args(argv)
     out = args.out or args.folders[0]
     groups, skipped = collect(args.folders, args.tag, args.frames, args.window)
@@ -289,7 +311,7 @@ def main(argv=None):
         return 1
     os.makedirs(out, exist_ok=True)
     plot_curves(groups, os.path.join(out, "curves.png"), args.tag)
-    text = "\n".join(score_table(groups, args.frames, args.tag, args.window, args.digits) + [""] + speed_table(groups)
+    text = "\n".join(score_table(groups, args.frames, args.tag, args.window, args.digits) + [""] + speed_table(groups, args.learning_from)
                      + ([""] + ["Skipped:"] + [f"- {p}: {r}" for p, r in skipped] if skipped else []))
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(text + "\n")

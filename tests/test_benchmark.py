@@ -191,6 +191,22 @@ def test_report_window_averages_each_seeds_points_up_to_each_column(tmp_path):
     assert "| Hopper-v4 | A | 2 | 4.0 ± 2.0 (n=2) | 35.0 ± 10.0 (n=2) |" in table
 
 
+def test_report_learning_phase_rate_from_the_points_event_times(tmp_path):
+    """--learning-from F: frames/s from each seed's first point at or past F to its last, by the events' wall times
+    (the authors' code and ours log their evaluations at different frames; the random phase is left out)."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    for seed, (walls, rate) in enumerate([((0, 10, 110, 210), 10.0), ((0, 10, 60, 110), 20.0)], start=1):
+        writer = SummaryWriter(str(tmp_path / "runs" / f"Hopper-v4__A__{seed}__123"))
+        for step, wall in zip((0, 1000, 2000, 3000), walls):  # 1000 random frames in 10 s, then `rate` frames/s
+            writer.add_scalar("eval/return", 1.0, step, walltime=1000.0 + wall)
+        writer.add_scalar("charts/SPS", 1.0, 3000)
+        writer.close()
+    assert report.main([str(tmp_path / "runs"), "--frames", "2000", "--learning-from", "1000",
+                        "--out", str(tmp_path / "out")]) == 0
+    assert "| Hopper-v4 | A | 1.0 ± 0.0 | 15.0 ± 5.0 |" in open(tmp_path / "out" / "table.md").read()
+
+
 def score_rows(table_text):
     """The rows of the score table (the first table) of a report.py table.md."""
     rows = []
