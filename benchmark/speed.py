@@ -13,6 +13,8 @@ its median over rounds.
     python benchmark/speed.py --rounds 2
     python benchmark/speed.py --cleanrl-python /path/venv/bin/python --cleanrl-script /path/cleanrl/sac_continuous_action.py
 
+    python benchmark/speed.py --with-compile --against /path/to/old/checkout   # --compile before and after a change
+
     python benchmark/speed.py --pixels   # erltd_drq_pixels.py: ERL-TD(DrQ) against DrQ mode, and rendering
 
 CleanRL's script needs gymnasium 0.29.1 (its own virtual environment); it is never part of this repository. Its
@@ -62,16 +64,16 @@ def counts_of(stdout: str, frames: int = 1) -> dict:
     return {"flops": counts["total"] / frames, "ops": counts["ops"] / frames}
 
 
-def run_ours(flags, env_id, learning_starts, window, seed, copies=1, cuda=False, flops=False):
-    """Learning-phase frames/s of erltd_continuous.py; with `copies` > 1, that many identical runs side by side
-    (a loaded machine, as a grid of two jobs), and their mean. With `flops`: one run's FLOPs and ops per learning frame
-    instead (the random phase does no matrix product and few ops)."""
-    cmd = [sys.executable, "-W", "ignore", *([COUNT_FLOPS] if flops else []), os.path.join(ROOT, "erltd_continuous.py"),
+def run_ours(flags, env_id, learning_starts, window, seed, copies=1, cuda=False, flops=False, checkout=ROOT):
+    """Learning-phase frames/s of erltd_continuous.py (of `checkout`, this one by default); with `copies` > 1, that many
+    identical runs side by side (a loaded machine, as a grid of two jobs), and their mean. With `flops`: one run's FLOPs
+    and ops per learning frame instead (the random phase does no matrix product and few ops)."""
+    cmd = [sys.executable, "-W", "ignore", *([COUNT_FLOPS] if flops else []), os.path.join(checkout, "erltd_continuous.py"),
            "--env-id", env_id, "--seed", str(seed), "--learning-starts", str(learning_starts),
            "--total-timesteps", str(learning_starts + window), "--eval-freq", "0", "--eval-episodes", "1",
            "--bias-eval-freq", "0", "--print-freq", "0", "--checkpoint-freq", "0",
            "--log-dir", os.path.join(ROOT, "benchmark", "out", "runs"), "--cuda" if cuda else "--no-cuda", *flags]
-    runs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    runs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=checkout)
             for _ in range(copies)]
     sps = []
     for run in runs:
@@ -193,6 +195,9 @@ def main():
                         help="torch CPU threads of every run (ours: --threads; CleanRL: OMP_NUM_THREADS)")
     parser.add_argument("--cuda", action="store_true", help="run everything on the GPU (CleanRL too)")
     parser.add_argument("--with-compile", action="store_true", help="add (d): (a) with --compile")
+    parser.add_argument("--against", metavar="DIR",
+                        help="with --with-compile, add (d0): (d) run by DIR's erltd_continuous.py (another checkout: "
+                             "the code before a change), interleaved in the same rounds")
     parser.add_argument("--threads-table", action="store_true",
                         help="frames/s at --threads 0/1/2 for 256x2 and 3x512 critics, alone and two jobs at once")
     parser.add_argument("--thread-sizes", nargs="+", choices=list(THREAD_SIZES), default=list(THREAD_SIZES),
@@ -204,6 +209,8 @@ def main():
     args = parser.parse_args()
     if bool(args.cleanrl_python) != bool(args.cleanrl_script):
         parser.error("--cleanrl-python and --cleanrl-script go together")
+    if args.against and not (args.with_compile and os.path.isfile(os.path.join(args.against, "erltd_continuous.py"))):
+        parser.error("--against DIR goes with --with-compile, and DIR must be a checkout holding erltd_continuous.py")
     if args.flops:
         return flops_main(args)
     if args.pixels:
@@ -218,13 +225,17 @@ def main():
     configs = {name: flags + ["--threads", str(args.threads)] for name, flags in CONFIGS.items()}
     if args.with_compile:
         configs["(d) ERL-TD --compile"] = configs["(a) ERL-TD"] + ["--compile"]
+    checkouts = {name: ROOT for name in configs}
+    if args.against:
+        configs["(d0) (d) from --against"] = configs["(d) ERL-TD --compile"]
+        checkouts["(d0) (d) from --against"] = os.path.abspath(args.against)
     results = {name: [] for name in configs}
     if args.cleanrl_script:
         results["CleanRL SAC"] = []
     for round_ in range(args.rounds):
         for name, flags in configs.items():
             results[name].append(run_ours(flags, args.env_id, args.learning_starts, args.window, args.seed,
-                                          cuda=args.cuda))
+                                          cuda=args.cuda, checkout=checkouts[name]))
             print(f"round {round_ + 1}: {name}: {results[name][-1]:.1f} frames/s", flush=True)
         if args.cleanrl_script:
             results["CleanRL SAC"].append(run_cleanrl(args.cleanrl_python, args.cleanrl_script, args.env_id,
@@ -252,6 +263,9 @@ def main():
     lines.append("| (a) / (b): ERL-TD against its SAC mode " + ratio("(a) ERL-TD", "(b) SAC mode"))
     if args.with_compile:
         lines.append("| (d) / (a): what --compile gives " + ratio("(d) ERL-TD --compile", "(a) ERL-TD"))
+    if args.against:
+        lines.append(f"| (d) / (d0): this checkout's --compile against {args.against}'s "
+                     + ratio("(d) ERL-TD --compile", "(d0) (d) from --against"))
     write_table(lines, args.out)
 
 

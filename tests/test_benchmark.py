@@ -289,3 +289,13 @@ def test_count_flops_counts_a_scripts_matrix_products_forward_and_backward(tmp_p
     assert "args ['--x', '1']" in out
     counts = speed.counts_of(out)
     assert counts["flops"] == 2 * (2 * 8 * 16 * 4) + 2 * 3 * 5 * 6 * 7 and counts["ops"] >= 6
+
+
+@pytest.mark.parametrize("flags", [["--against", "."], ["--with-compile", "--against", "no/such/checkout"]])
+def test_speed_against_needs_compile_and_a_checkout(flags):
+    """--against DIR times (d) of another checkout: without --with-compile, or where DIR holds no script, one line."""
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "speed.py"), *flags],
+                            capture_output=True, text=True)
+    assert result.returncode == 2 and result.stdout == ""
+    assert result.stderr.strip().endswith("error: --against DIR goes with --with-compile, and DIR must be a checkout "
+                                          "holding erltd_continuous.py")
