@@ -14,6 +14,7 @@ its median over rounds.
     python benchmark/speed.py --cleanrl-python /path/venv/bin/python --cleanrl-script /path/cleanrl/sac_continuous_action.py
 
     python benchmark/speed.py --with-compile --against /path/to/old/checkout   # --compile before and after a change
+    python benchmark/speed.py --with-compile --against /path/to/old/checkout --only d d0 --rounds 5   # that pair only
 
     python benchmark/speed.py --pixels   # erltd_drq_pixels.py: ERL-TD(DrQ) against DrQ mode, and rendering
 
@@ -195,6 +196,8 @@ def main():
                         help="torch CPU threads of every run (ours: --threads; CleanRL: OMP_NUM_THREADS)")
     parser.add_argument("--cuda", action="store_true", help="run everything on the GPU (CleanRL too)")
     parser.add_argument("--with-compile", action="store_true", help="add (d): (a) with --compile")
+    parser.add_argument("--only", nargs="+", metavar="KEY",
+                        help="run only these configurations, by their key: a b c d d0 (CleanRL runs if given)")
     parser.add_argument("--against", metavar="DIR",
                         help="with --with-compile, add (d0): (d) run by DIR's erltd_continuous.py (another checkout: "
                              "the code before a change), interleaved in the same rounds")
@@ -229,6 +232,12 @@ def main():
     if args.against:
         configs["(d0) (d) from --against"] = configs["(d) ERL-TD --compile"]
         checkouts["(d0) (d) from --against"] = os.path.abspath(args.against)
+    if args.only:
+        unknown = set(args.only) - {name[1:name.index(")")] for name in configs}
+        if unknown:
+            parser.error(f"--only {' '.join(sorted(unknown))}: no such configuration here (a b c, d with "
+                         f"--with-compile, d0 with --against)")
+        configs = {name: flags for name, flags in configs.items() if name[1:name.index(")")] in args.only}
     results = {name: [] for name in configs}
     if args.cleanrl_script:
         results["CleanRL SAC"] = []
@@ -251,21 +260,18 @@ def main():
              "| configuration | frames/s | per round |", "|-|-|-|"]
     for name, value in median.items():
         lines.append(f"| {name} | {value:.1f} | {', '.join(f'{v:.1f}' for v in results[name])} |")
-    def ratio(top, bottom):  # per round, since the runs of one round share the machine's mood
-        per_round = [t / b for t, b in zip(results[top], results[bottom])]
-        return f"| {statistics.median(per_round):.2f} | {', '.join(f'{r:.2f}' for r in per_round)} |"
-
     lines += ["", "| ratio | median over rounds | per round |", "|-|-|-|"]
-    if "CleanRL SAC" in median:
-        lines.append("| (a) / CleanRL SAC " + ratio("(a) ERL-TD", "CleanRL SAC"))
-        lines.append("| (b) / CleanRL SAC " + ratio("(b) SAC mode", "CleanRL SAC"))
-    lines.append("| (a) / (c): how much slower REDQ mode is " + ratio("(a) ERL-TD", "(c) REDQ mode"))
-    lines.append("| (a) / (b): ERL-TD against its SAC mode " + ratio("(a) ERL-TD", "(b) SAC mode"))
-    if args.with_compile:
-        lines.append("| (d) / (a): what --compile gives " + ratio("(d) ERL-TD --compile", "(a) ERL-TD"))
-    if args.against:
-        lines.append(f"| (d) / (d0): this checkout's --compile against {args.against}'s "
-                     + ratio("(d) ERL-TD --compile", "(d0) (d) from --against"))
+    for label, top, bottom in [("(a) / CleanRL SAC", "(a) ERL-TD", "CleanRL SAC"),
+                               ("(b) / CleanRL SAC", "(b) SAC mode", "CleanRL SAC"),
+                               ("(a) / (c): how much slower REDQ mode is", "(a) ERL-TD", "(c) REDQ mode"),
+                               ("(a) / (b): ERL-TD against its SAC mode", "(a) ERL-TD", "(b) SAC mode"),
+                               ("(d) / (a): what --compile gives", "(d) ERL-TD --compile", "(a) ERL-TD"),
+                               (f"(d) / (d0): this checkout's --compile against {args.against}'s",
+                                "(d) ERL-TD --compile", "(d0) (d) from --against")]:
+        if top in results and bottom in results:  # per round, since the runs of one round share the machine's mood
+            per_round = [t / b for t, b in zip(results[top], results[bottom])]
+            lines.append(f"| {label} | {statistics.median(per_round):.2f} | "
+                         f"{', '.join(f'{r:.2f}' for r in per_round)} |")
     write_table(lines, args.out)
 
 

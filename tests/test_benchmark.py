@@ -299,3 +299,24 @@ def test_speed_against_needs_compile_and_a_checkout(flags):
     assert result.returncode == 2 and result.stdout == ""
     assert result.stderr.strip().endswith("error: --against DIR goes with --with-compile, and DIR must be a checkout "
                                           "holding erltd_continuous.py")
+
+
+def test_speed_against_pairs_the_two_checkouts_round_by_round(tmp_path, monkeypatch):
+    """--with-compile --against DIR --only d d0: only that pair runs, DIR's script for (d0), and the table gives
+    their ratio per round and its median (run_ours stands in for the timed runs)."""
+    other = tmp_path / "old"
+    other.mkdir()
+    (other / "erltd_continuous.py").write_text("")
+    calls, rates = [], iter([30.0, 40.0, 36.0, 40.0])
+    def fake_run_ours(flags, *_, checkout=speed.ROOT, **__):
+        calls.append((checkout, "--compile" in flags))
+        return next(rates)
+    monkeypatch.setattr(speed, "run_ours", fake_run_ours)
+    out = tmp_path / "speed.md"
+    monkeypatch.setattr(sys, "argv", ["speed.py", "--with-compile", "--against", str(other), "--only", "d", "d0",
+                                      "--rounds", "2", "--out", str(out)])
+    speed.main()
+    assert calls == [(speed.ROOT, True), (str(other), True)] * 2
+    table = out.read_text()
+    assert f"| (d) / (d0): this checkout's --compile against {other}'s | 0.82 | 0.75, 0.90 |" in table
+    assert "(a) ERL-TD" not in table and "(d) / (a)" not in table
