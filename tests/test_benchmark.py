@@ -223,6 +223,7 @@ def score_rows(table_text):
     ("hopper-30k", "table.md", "--frames 10000 20000 30000"),
     ("halfcheetah-lag-50k", "table.md", "--frames 10000 20000 30000 50000"),
     ("sac-parity-50k", "eval_return/table.md", "--frames 10000 20000 30000 50000 --tag eval/return"),
+    ("authors-50k", "table.md", "--frames 10000 20000 30000 40000 50000 --tag eval/rl_return --reference authors"),
     ("mujoco-100k", "table.md", "--frames 25000 50000 100000 --reps 20"),  # reps: aggregate.md is not compared
     ("mujoco-100k", "last-20k/rl_return/table.md",
      "--frames 50000 100000 --window 20000 --tag eval/rl_return --reps 20")])
