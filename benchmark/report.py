@@ -9,7 +9,8 @@ Finds every TensorBoard run below the given folders (any depth; a run's name is 
                (paper Fig. 6 style);
   table.md     mean +/- std of `--tag` (eval/return) at the chosen frame counts per env and variant (paper
                Table 1 style), then frames/s per variant (the runs' last `charts/SPS`; with --learning-from F,
-               also frames/s from frame F on, from the event times of the `--tag` points at or past F);
+               also frames/s from frame F on, from the event times of the `--tag` points at or past F); with
+               --per-seed, each seed's values and frames/s too;
   aggregate.md the field's statistics (rliable: Agarwal et al. 2021) at each frame count: per env and variant the
                interquartile mean (IQM) over seeds with a 95% stratified-bootstrap confidence interval; over envs,
                the IQM of scores normalised per env by the `--reference` variant's mean there, and the probability
@@ -171,6 +172,22 @@ def speed_table(groups, learning_from=None):
     return lines
 
 
+def seed_table(groups, frames, tag, window=0, digits=1, learning_from=None):
+    """--per-seed: each seed's value at each frame count and its frames/s (two seeds are read one by one)."""
+    extra = [] if learning_from is None else [f"frames/s from {learning_from:,} on"]
+    lines = [f"Each seed's `{tag}`", "", "| env | variant | seed | " + " | ".join(
+             [f"{f:,} frames" for f in frames] + ["frames/s (whole run)"] + extra) + " |",
+             "|-|-|-|" + "-|" * (len(frames) + 1 + len(extra))]
+    number = lambda v, d: "—" if v is None else f"{v:.{d}f}"
+    for (env, variant), members in sorted(groups.items()):
+        for run in sorted(members, key=lambda r: r["seed"]):
+            cells = [number(value_at(run, f, window), digits) for f in frames] + [number(run.get("sps"), 1)]
+            if learning_from is not None:
+                cells.append(number(rate_from(run, learning_from), 1))
+            lines.append(f"| {env} | {variant} | {run['seed']} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def score_matrix(groups, env, variant, frame, window=0):
     """The seeds' values of one env and variant at `frame` (None where a seed is too short)."""
     return [v for v in (value_at(run, frame, window) for run in groups.get((env, variant), [])) if v is not None]
@@ -301,6 +318,8 @@ def main(argv=None):
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap samples of each confidence interval")
     parser.add_argument("--learning-from", type=int, metavar="FRAME",
                         help="add frames/s from FRAME on (e.g. the learning phase), from the --tag points' event times")
+    parser.add_argument("--per-seed", action="store_true",
+                        help="add a table of each seed's values and frames/s below the mean +/- std ones")
     args = parser.parse_args(argv)
     out = args.out or args.folders[0]
     groups, skipped = collect(args.folders, args.tag, args.frames, args.window)
@@ -311,7 +330,10 @@ def main(argv=None):
         return 1
     os.makedirs(out, exist_ok=True)
     plot_curves(groups, os.path.join(out, "curves.png"), args.tag)
-    text = "\n".join(score_table(groups, args.frames, args.tag, args.window, args.digits) + [""] + speed_table(groups, args.learning_from)
+    per_seed = [""] + seed_table(groups, args.frames, args.tag, args.window, args.digits,
+                                 args.learning_from) if args.per_seed else []
+    text = "\n".join(score_table(groups, args.frames, args.tag, args.window, args.digits) + [""]
+                     + speed_table(groups, args.learning_from) + per_seed
                      + ([""] + ["Skipped:"] + [f"- {p}: {r}" for p, r in skipped] if skipped else []))
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(text + "\n")

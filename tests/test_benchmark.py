@@ -207,6 +207,27 @@ def test_report_learning_phase_rate_from_the_points_event_times(tmp_path):
     assert "| Hopper-v4 | A | 1.0 ± 0.0 | 15.0 ± 5.0 |" in open(tmp_path / "out" / "table.md").read()
 
 
+def test_report_per_seed_table_reads_each_seed(tmp_path):
+    """--per-seed: a row per seed with its own interpolated values and frames/s (the whole run's charts/SPS and, with
+    --learning-from, its own learning-phase rate), seeds in order, below the mean +/- std tables."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    for seed, (values, walls, sps) in {2: ((0, 10, 30, 50), (0, 10, 60, 110), 7.0),
+                                       1: ((0, 20, 40, 60), (0, 10, 110, 210), 3.0)}.items():
+        writer = SummaryWriter(str(tmp_path / "runs" / f"Hopper-v4__A__{seed}__123"))
+        for step, value, wall in zip((0, 1000, 2000, 3000), values, walls):
+            writer.add_scalar("eval/return", value, step, walltime=1000.0 + wall)
+        writer.add_scalar("charts/SPS", sps, 3000)
+        writer.close()
+    assert report.main([str(tmp_path / "runs"), "--frames", "1500", "3000", "--learning-from", "1000", "--per-seed",
+                        "--out", str(tmp_path / "out")]) == 0
+    table = open(tmp_path / "out" / "table.md").read()
+    rows = [line for line in table.splitlines() if line.startswith("| Hopper-v4 | A | ")]
+    assert rows[-2:] == ["| Hopper-v4 | A | 1 | 30.0 | 60.0 | 3.0 | 10.0 |",  # (20 + 40) / 2 at 1500; 2000 / 200 s
+                         "| Hopper-v4 | A | 2 | 20.0 | 50.0 | 7.0 | 20.0 |"]  # 2000 frames in 100 s
+    assert table.index("Each seed's `eval/return`") > table.index("frames/s (mean")
+
+
 def score_rows(table_text):
     """The rows of the score table (the first table) of a report.py table.md."""
     rows = []
