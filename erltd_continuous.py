@@ -143,6 +143,12 @@ class Args:
     """LayerNorm after every hidden layer of the critics (authors' code) or none (CleanRL)"""
     critic_activation: Literal["leaky_relu", "relu"] = "leaky_relu"
     """the critics' hidden activation: leaky ReLU (authors' code) or ReLU (CleanRL)"""
+    noise_per: Literal["sample", "batch"] = "sample"
+    """noise z of the reparameterised actions in the updates and distillation: one per sample (SAC, the paper) or one
+    per batch, shared by its samples (authors' code: `Actor.evaluate` draws a single z of shape [action_dim])"""
+    episode_actor_steps: Literal["delayed", "every-update"] = "delayed"
+    """the actor, temperature and target steps of the updates during the RL actor's episode: delayed as every update's
+    (one counter) or with every one (authors' code: each frame's one-update call restarts its counter)"""
 
     # Run setup
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
@@ -273,6 +279,14 @@ class Actor(nn.Module):
     def weight_matrices(self):
         """The weight matrices that mutation touches (biases are left alone, as in the authors' code)."""
         return [self.fc1.weight, self.fc2.weight, self.mean_head.weight, self.log_std_head.weight]
+
+
+def action_noise(n: int, batch_size: int, act_dim: int, per: str, device) -> torch.Tensor:
+    """z [n, batch, act_dim] for `Actor.sample`: one per sample, or with per="batch" one per member for its whole
+    batch (--noise-per batch, as the authors' code)."""
+    if per == "batch":
+        return torch.randn(n, 1, act_dim, device=device).expand(n, batch_size, act_dim).contiguous()
+    return torch.randn(n, batch_size, act_dim, device=device)
 
 
 @torch.no_grad()
@@ -430,20 +444,23 @@ class EnsembleSAC:
         q_pi = q_all.min(0).values if self.args.actor_q == "min" else q_all.mean(0)
         return (alpha * log_prob[0] - q_pi).mean(), log_prob[0].detach()
 
-    def update(self, batch_size: int) -> None:
+    def update(self, batch_size: int, in_episode: bool = False) -> None:
         """One critic update on `batch_size` transitions (Alg. 1 l.13-19), then the delayed actor, temperature and
-        target steps (l.20-22). The random draws are made here, so that each step is a function of its inputs."""
+        target steps (l.20-22). The random draws are made here, so that each step is a function of its inputs.
+        `in_episode`: an update made during the RL actor's episode (--episode-actor-steps)."""
         args = self.args
         obs, actions, rewards, next_obs, terminated, idx = self.buffer.sample(batch_size)  # Alg. 1 l.13
-        next_noise = torch.randn(1, batch_size, self.act_dim, device=obs.device)
+        next_noise = action_noise(1, batch_size, self.act_dim, args.noise_per, obs.device)
         redq = torch.randperm(args.num_q, device=obs.device)[: args.redq_subset] if args.backup == "redq" else None
         stats = self.critic_step(obs, actions, rewards, next_obs, terminated, idx, next_noise, redq)
-        if self.num_updates % args.policy_frequency == 0:  # Alg. 1 l.20-21, delayed as in the authors' code
+        actor_due = self.num_updates % args.policy_frequency == 0 or (  # Alg. 1 l.20-21, delayed as the authors'
+            in_episode and args.episode_actor_steps == "every-update")
+        if actor_due:
             for _ in range(args.policy_frequency if args.policy_delay_compensation else 1):
-                noise = torch.randn(1, batch_size, self.act_dim, device=obs.device)
+                noise = action_noise(1, batch_size, self.act_dim, args.noise_per, obs.device)
                 stats.update(self.actor_and_alpha_step(obs, noise))
-        target_frequency = args.target_frequency or args.policy_frequency
-        if self.num_updates % target_frequency == 0:  # Alg. 1 l.22
+        target_due = self.num_updates % args.target_frequency == 0 if args.target_frequency else actor_due
+        if target_due:  # Alg. 1 l.22
             with torch.no_grad():
                 torch._foreach_lerp_(self.targets, self.online, args.tau)
         self.num_updates += 1
@@ -553,22 +570,26 @@ def refill_population(population: Actor, rl_actor: Actor, elites, replaced, opti
 
 
 def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor: Actor, buffer: ReplayBuffer,
-            optimizer: PerMemberAdam, steps: int, batch_size: int, noise: str = "independent"):
+            optimizer: PerMemberAdam, steps: int, batch_size: int, noise: str = "independent",
+            noise_per: str = "sample"):
     """Distillation (paper, "Distillation Mutation"): `steps` Adam steps of every student on
     0.5 * mean((a_student - a_teacher)^2) over replay states, then one more batch whose gradient g is kept in
     `population`'s .grad (no step) to steer the mutation. Teacher and student actions are reparameterised samples
     with independent noise (authors' code), so a copy of its own teacher still gets a gradient; `noise="shared"`
     uses one z per state for both, which makes the loss zero only when the two policies agree in mean and spread.
     All students are distilled in one batched pass (their weights are disjoint slices, so the summed loss gives
-    each its own gradient). Returns the per-student loss of the first and of the last batch."""
+    each its own gradient). `noise_per`: one z per sample or per student's batch (--noise-per). Returns the
+    per-student loss of the first and of the last batch."""
     students_t = torch.as_tensor(students, device=buffer.device)
     elite_mask = torch.as_tensor(teacher_is_elite, device=buffer.device).view(-1, 1, 1)
     n, obs_dim = len(students), buffer.obs.shape[1]
     losses = []
     for step in range(steps + 1):
         states = buffer.sample(n * batch_size)[0].view(n, batch_size, obs_dim)
-        teacher_noise = torch.randn(n, batch_size, rl_actor.action_scale.shape[0], device=buffer.device)
-        student_noise = teacher_noise if noise == "shared" else torch.randn_like(teacher_noise)
+        act_dim = rl_actor.action_scale.shape[0]
+        teacher_noise = action_noise(n, batch_size, act_dim, noise_per, buffer.device)
+        student_noise = teacher_noise if noise == "shared" else action_noise(n, batch_size, act_dim, noise_per,
+                                                                             buffer.device)
         with torch.no_grad():
             flat_states, flat_noise = states.view(1, -1, obs_dim), teacher_noise.view(1, n * batch_size, -1)
             rl_actions = rl_actor.sample(flat_states, flat_noise)[0].view_as(teacher_noise)
@@ -748,7 +769,7 @@ def run_generation(args: Args, population: Actor, sac: EnsembleSAC, buffer: Repl
     if MUTATIONS[args.mutation].distills:
         first_loss, last_loss = distill(population, students, teacher_is_elite, elites[0], sac.actor, buffer,
                                         distill_optimizer, args.distill_steps, args.distill_batch_size,
-                                        args.distill_noise)
+                                        args.distill_noise, args.noise_per)
     mutation_size = mutate(population, students, args.mutation, args.mutation_scale)
     return Generation(frames, returns, fitness, q_fitness, elites, survivors, replaced, sources, students,
                       teacher_is_elite, first_loss, last_loss, mutation_size)
@@ -835,7 +856,7 @@ def main(args: Args) -> dict:
             episode_return, episode_length = episode_return + float(reward), episode_length + 1
             machinery.evaluate_and_report()
             if state.frames >= args.learning_starts:
-                sac.update(args.batch_size)
+                sac.update(args.batch_size, in_episode=True)
             obs, done = next_obs, terminated or truncated
         if episode_length and done:
             machinery.log_episode(episode_return, episode_length)

@@ -70,6 +70,9 @@ VARIANTS = {
     "distill": ["--mutation", "distill"],  # Fig. 7(a)
     "gaussian": ["--mutation", "gaussian"],  # Fig. 7(a)
     "distill-authors": ["--mutation", "distill-authors"],
+    # every behaviour of the authors' code that is a flag of ours (their defaults are ours otherwise): their mutation,
+    # one noise z per batch, an actor step with every update of the RL actor's episode
+    "authors-flags": ["--mutation", "distill-authors", "--noise-per", "batch", "--episode-actor-steps", "every-update"],
     **{f"k{k}": ["--num-q", str(k)] for k in (2, 3, 4, 5)},  # Fig. 7(c)
 }
 # sac-cleanrl with one of the authors' settings switched back on at a time (which of them makes SAC start late)

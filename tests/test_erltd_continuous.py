@@ -689,6 +689,47 @@ def test_policy_delay_compensation_and_target_frequency(compensate, target_frequ
     assert adam_steps(sac.critic_optimizer) == 4 and moves == target_moves
 
 
+@pytest.mark.parametrize("episode_actor_steps, in_episode, actor_steps, target_moves", [
+    ("delayed", True, 2, [True, False, True, False]),  # one counter throughout: every 2nd update, in the episode too
+    ("every-update", True, 4, [True, True, True, True]),  # authors: every update of the RL actor's episode
+    ("every-update", False, 2, [True, False, True, False]),  # ... and still every 2nd after the generation
+])
+def test_actor_steps_during_the_rl_episode(episode_actor_steps, in_episode, actor_steps, target_moves):
+    sac = sac_setup(policy_frequency=2, episode_actor_steps=episode_actor_steps)
+    moves = []
+    for _ in range(4):
+        before = sac.critic_target.out.bias.detach().clone()
+        sac.update(8, in_episode=in_episode)
+        moves.append(not torch.equal(before, sac.critic_target.out.bias))
+    assert adam_steps(sac.actor_optimizer) == actor_steps and adam_steps(sac.alpha_optimizer) == actor_steps
+    assert adam_steps(sac.critic_optimizer) == 4 and moves == target_moves
+
+
+@pytest.mark.parametrize("noise_per", ["sample", "batch"])
+def test_noise_per_sample_or_one_per_batch(noise_per):
+    """The z that update() hands to the critic target and the actor loss, and that distillation draws: one per
+    sample, or (--noise-per batch, the authors' Actor.evaluate) one for all the batch's samples of a member."""
+    sac = sac_setup(noise_per=noise_per, policy_frequency=1)
+    seen = []
+    real_critic_step, real_actor_step = sac.critic_step, sac.actor_and_alpha_step
+    sac.critic_step = lambda *batch: seen.append(batch[6]) or real_critic_step(*batch)
+    sac.actor_and_alpha_step = lambda obs, noise: seen.append(noise) or real_actor_step(obs, noise)
+    sac.update(8)
+    population = erl.Actor(3, 3, 2, 16, -np.ones(2), np.ones(2))
+    real_sample = population.sample
+    population.sample = lambda obs, noise=None, members=None: seen.append(noise) or real_sample(obs, noise, members)
+    erl.distill(population, [1, 2], np.zeros(2, dtype=bool), 0, sac.actor, sac.buffer,
+                erl.PerMemberAdam(population.parameters(), 1e-3), steps=1, batch_size=8, noise_per=noise_per)
+    # update: a' and the actor's a; distillation, twice (1 step + the gradient batch): teachers flat, then students
+    assert [tuple(z.shape) for z in seen] == [(1, 8, 2)] * 2 + [(1, 16, 2), (2, 8, 2)] * 2
+    for z in seen:
+        z = z.reshape(-1, 8, 2)  # [members, batch, act_dim]
+        same_along_batch = bool((z == z[:, :1]).all())
+        assert same_along_batch == (noise_per == "batch")
+        assert len(z) == 1 or not torch.equal(z[0], z[1])  # every member its own draw
+    assert not torch.equal(seen[0], seen[1])  # and every call
+
+
 def test_the_actor_maximises_the_mean_of_the_critics_or_their_min():
     losses = {}
     for actor_q in ("mean", "min"):
