@@ -2,8 +2,8 @@
 # Learning Enhanced with Truncated Variance and Distillation Mutation", AAAI 2024). Read top to bottom: arguments,
 # networks, replay buffer, truncated-variance backup, SAC learner, population and distillation mutation, rollouts,
 # one generation, the training loop; below the "run machinery" ruler lives what a first reading may skip (argument
-# checks, --compile, checkpoints and resume, signals, the Q-bias diagnostic, NaN guard, tracking, logging, progress).
-# "Alg. 1 l.N" points at the paper's Algorithm 1, "eq. (N)" at its equations; README.md lists where we deviate.
+# checks, --compile, checkpoints and resume, signals, the Q-bias diagnostic, NaN guard, tracking, logging, progress);
+# "Alg. 1 l.N" is the paper's Algorithm 1, "eq. (N)" its equations; README.md lists where we deviate.
 from __future__ import annotations  # lazy: the choices of --backup and --mutation are the tables below
 
 import ctypes
@@ -114,8 +114,7 @@ class Args:
     mutation_scale: float = 0.1
     """mutation noise relative to |gradient| (distill*) or to |weight| (gaussian)"""
     distill_noise: Literal["independent", "shared"] = "independent"
-    """noise z of teacher and student actions in distillation: independent (authors' code) or one z for both (then a
-    fresh copy of its own teacher has gradient 0 and is not mutated)"""
+    """distillation's noise z of teacher and student: independent (authors' code) or one z for both (a copy: no g)"""
     dynamic_batch: bool = True
     """updates that pay for the population's frames use B = int(batch_size*|D|/capacity) + 32 (primacy-bias remedy)"""
 
@@ -131,8 +130,7 @@ class Args:
     policy_delay_compensation: bool = False
     """at each delayed actor step, update actor and temperature --policy-frequency times (TD3-style, CleanRL's SAC)"""
     target_frequency: int = 0
-    """soft-update the target critics and target actor every this many critic updates (0: with each actor step, as
-    the authors' code; CleanRL: 1)"""
+    """soft-update the targets every this many critic updates (0: with each actor step, authors' code; CleanRL: 1)"""
     next_action_actor: Literal["target", "online"] = "target"
     """the actor that draws a' and log pi(a'|s') in the target: the target actor (authors) or the actor (CleanRL)"""
     actor_q: Literal["mean", "min"] = "mean"
@@ -144,11 +142,9 @@ class Args:
     critic_activation: Literal["leaky_relu", "relu"] = "leaky_relu"
     """the critics' hidden activation: leaky ReLU (authors' code) or ReLU (CleanRL)"""
     noise_per: Literal["sample", "batch"] = "sample"
-    """noise z of the reparameterised actions in the updates and distillation: one per sample (SAC, the paper) or one
-    per batch, shared by its samples (authors' code: `Actor.evaluate` draws a single z of shape [action_dim])"""
+    """z of the updates' and distillation's sampled actions: one per sample (SAC) or one per batch (authors' code)"""
     episode_actor_steps: Literal["delayed", "every-update"] = "delayed"
-    """the actor, temperature and target steps of the updates during the RL actor's episode: delayed as every update's
-    (one counter) or with every one (authors' code: each frame's one-update call restarts its counter)"""
+    """actor, temperature and target steps during the RL actor's episode: delayed, or every update (authors' code)"""
 
     # Run setup
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
@@ -180,8 +176,7 @@ class Args:
     print_freq: int = 5000
     """print a progress line every this many frames"""
     checkpoint_freq: int = 50_000
-    """write the complete training state to `runs/<run>/checkpoint.pt` every this many frames, at the first generation
-    boundary past each multiple (0: never; SIGINT/SIGTERM write one anyway)"""
+    """write the training state to `runs/<run>/checkpoint.pt` every this many frames (0: never; a signal writes one)"""
     resume: Optional[str] = None
     """continue the run of this checkpoint (a checkpoint.pt or its run folder) in the same folder, with its arguments"""
 
@@ -204,8 +199,7 @@ class EnsembleLinear(nn.Module):
 
 
 class EnsembleCritic(nn.Module):
-    """K critics Q_k(s, a) (Alg. 1 l.1): Linear-LayerNorm-leaky ReLU hidden layers (authors' code; LayerNorm off and
-    ReLU for CleanRL's critic), batched over k."""
+    """K critics Q_k(s, a) (Alg. 1 l.1), batched over k: Linear-LayerNorm-leaky ReLU layers (authors' code)."""
 
     def __init__(self, num_q: int, obs_dim: int, act_dim: int, hidden: int, layers: int, norm: str = "layernorm",
                  activation: str = "leaky_relu"):
@@ -232,8 +226,7 @@ LOG_STD_MIN, LOG_STD_MAX, TANH_LOG_STD_MIN = -20.0, 2.0, -5.0
 
 
 class Actor(nn.Module):
-    """A stack of n tanh-Gaussian policies with their own weights: n = 1 for the RL actor, n = M for the population,
-    so one batched forward acts for every member. Inputs and outputs are [n, batch, dim]."""
+    """n tanh-Gaussian policies batched [n, batch, dim]: n = 1 for the RL actor, n = M for the population."""
 
     def __init__(self, n: int, obs_dim: int, act_dim: int, hidden: int, action_low, action_high,
                  log_std: str = "clamp"):
@@ -260,8 +253,7 @@ class Actor(nn.Module):
         return self.mean_head(x, members), log_std
 
     def sample(self, obs: torch.Tensor, noise: Optional[torch.Tensor] = None, members=None):
-        """Reparameterised action tanh(mean + std*z)*scale + bias with z drawn per sample (unless given), and its
-        tanh-corrected log-probability."""
+        """Reparameterised action tanh(mean + std*z)*scale + bias and its tanh-corrected log-probability."""
         mean, log_std = self(obs, members)
         if noise is None:
             noise = torch.randn_like(mean)
@@ -282,8 +274,7 @@ class Actor(nn.Module):
 
 
 def action_noise(n: int, batch_size: int, act_dim: int, per: str, device) -> torch.Tensor:
-    """z [n, batch, act_dim] for `Actor.sample`: one per sample, or with per="batch" one per member for its whole
-    batch (--noise-per batch, as the authors' code)."""
+    """z [n, batch, act_dim] for `Actor.sample`: one per sample, or one per member's batch (--noise-per batch)."""
     if per == "batch":
         return torch.randn(n, 1, act_dim, device=device).expand(n, batch_size, act_dim).contiguous()
     return torch.randn(n, batch_size, act_dim, device=device)
@@ -297,8 +288,7 @@ def copy_member(dst: Actor, dst_index: int, src: Actor, src_index: int) -> None:
 
 # ---------------------------------------------------------------- replay buffer
 class ReplayBuffer:
-    """Preallocated torch ring buffer. Every transition carries its own ring of the last L ensemble spreads sigma,
-    zero at insertion (Alg. 1 l.10-11) and advanced each time the transition is sampled for a critic update."""
+    """Torch ring buffer: each transition has a ring of its last L sigmas (Alg. 1 l.10-11), advanced when sampled."""
 
     def __init__(self, capacity: int, obs_dim: int, act_dim: int, history_len: int, device):
         self.capacity, self.history_len, self.device = capacity, history_len, device
@@ -425,8 +415,7 @@ class EnsembleSAC:
         self.act_dim = act_dim
 
     def target_values(self, next_obs, noise=None):
-        """Q_k(s', a') of the target critics [K, batch] for a' ~ pi_target(s'), and log pi_target(a'|s') (or a' from
-        the online actor with --next-action-actor online, as CleanRL)."""
+        """Q_k(s', a') of the target critics [K, batch], a' ~ pi_target(s') (--next-action-actor), and log pi(a'|s')."""
         actor = self.actor_target if self.args.next_action_actor == "target" else self.actor
         next_actions, next_log_prob = actor.sample(next_obs[None], noise)
         return self.critic_target(next_obs, next_actions[0]), next_log_prob[0]
@@ -437,17 +426,15 @@ class EnsembleSAC:
         return (q - target).pow(2).mean(), q.detach().mean()
 
     def actor_loss(self, obs, alpha, noise=None):
-        """Alg. 1 l.21: alpha log pi(a|s) - mean_k Q_k(s, a), a ~ pi(s) reparameterised; critic weights detached.
-        --actor-q min uses min_k Q_k instead (CleanRL's SAC)."""
+        """Alg. 1 l.21: alpha log pi(a|s) - mean_k Q_k(s, a) (or min_k: --actor-q), a ~ pi(s); critics detached."""
         new_actions, log_prob = self.actor.sample(obs[None], noise)
         q_all = self.critic(obs, new_actions[0], detach=True)
         q_pi = q_all.min(0).values if self.args.actor_q == "min" else q_all.mean(0)
         return (alpha * log_prob[0] - q_pi).mean(), log_prob[0].detach()
 
     def update(self, batch_size: int, in_episode: bool = False) -> None:
-        """One critic update on `batch_size` transitions (Alg. 1 l.13-19), then the delayed actor, temperature and
-        target steps (l.20-22). The random draws are made here, so that each step is a function of its inputs.
-        `in_episode`: an update made during the RL actor's episode (--episode-actor-steps)."""
+        """One critic update (Alg. 1 l.13-19), then the delayed actor, temperature and target steps (l.20-22); the
+        random draws are made here, so that each step is a function of its inputs (`in_episode`: during (e))."""
         args = self.args
         obs, actions, rewards, next_obs, terminated, idx = self.buffer.sample(batch_size)  # Alg. 1 l.13
         next_noise = action_noise(1, batch_size, self.act_dim, args.noise_per, obs.device)
@@ -510,8 +497,8 @@ class EnsembleSAC:
 
 # ---------------------------------------------------------------- population and distillation mutation
 class PerMemberAdam:
-    """Adam with its state kept per population member (dim 0 of every stacked parameter): each member has its own
-    distillation optimiser as in the authors' code, and a member overwritten by a copy starts with a fresh one."""
+    """Adam with per-member state (dim 0 of every stacked parameter), as the authors' own optimiser per member; a
+    member overwritten by a copy starts afresh."""
 
     def __init__(self, params, lr: float, betas=(0.9, 0.999), eps: float = 1e-8):
         self.params = list(params)
@@ -542,9 +529,8 @@ class PerMemberAdam:
 
 
 def select_next_generation(fitness: np.ndarray, num_elites: int, tournament_size: int, rng: np.random.Generator):
-    """Alg. 1 l.24-25 and ERL's selection: the best `num_elites` members are kept unchanged; M - e tournaments
-    (the best-ranked of `tournament_size` random members wins) pick the survivors; the others are replaced.
-    Returns (elites, survivors, replaced) as lists of member indices, elites best first."""
+    """Alg. 1 l.24-25, ERL's selection: the best `num_elites` are kept, M - e tournaments pick the survivors, the
+    others are replaced. Returns (elites, survivors, replaced), lists of member indices, elites best first."""
     rank = np.argsort(-np.asarray(fitness), kind="stable")
     elites = [int(i) for i in rank[:num_elites]]
     winners = {int(rank[rng.integers(len(rank), size=tournament_size).min()]) for _ in range(len(rank) - num_elites)}
@@ -554,8 +540,7 @@ def select_next_generation(fitness: np.ndarray, num_elites: int, tournament_size
 
 
 def refill_population(population: Actor, rl_actor: Actor, elites, replaced, optimizer: PerMemberAdam) -> list:
-    """The authors' RL-to-EA injection, every generation: the first replaced members become copies of the elites,
-    the rest copies of the RL actor. Returns the source of each replaced member ("elite" or "rl")."""
+    """The authors' RL-to-EA injection: the replaced become copies of the elites, then of the RL actor (sources)."""
     sources = []
     for j, member in enumerate(replaced):
         if j < len(elites):
@@ -572,13 +557,10 @@ def refill_population(population: Actor, rl_actor: Actor, elites, replaced, opti
 def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor: Actor, buffer: ReplayBuffer,
             optimizer: PerMemberAdam, steps: int, batch_size: int, noise: str = "independent",
             noise_per: str = "sample"):
-    """Distillation (paper, "Distillation Mutation"): `steps` Adam steps of every student on
-    0.5 * mean((a_student - a_teacher)^2) over replay states, then one more batch whose gradient g is kept in
-    `population`'s .grad (no step) to steer the mutation. Teacher and student actions are reparameterised samples
-    with independent noise (authors' code), so a copy of its own teacher still gets a gradient; `noise="shared"`
-    uses one z per state for both, which makes the loss zero only when the two policies agree in mean and spread.
-    All students are distilled in one batched pass (their weights are disjoint slices, so the summed loss gives
-    each its own gradient). `noise_per`: one z per sample or per student's batch (--noise-per). Returns the
+    """Distillation (paper, "Distillation Mutation"): `steps` Adam steps of every student on 0.5 * mean((a_student -
+    a_teacher)^2) over replay states, then one more batch whose gradient g stays in .grad to steer the mutation.
+    Independent noise for teacher and student (authors' code) gives a copy of its own teacher a gradient too. All
+    students in one batched pass (disjoint weight slices: the summed loss gives each its own gradient). Returns the
     per-student loss of the first and of the last batch."""
     students_t = torch.as_tensor(students, device=buffer.device)
     elite_mask = torch.as_tensor(teacher_is_elite, device=buffer.device).view(-1, 1, 1)
@@ -654,12 +636,10 @@ def mutate(population: Actor, students, mutation: str, scale: float) -> torch.Te
 
 # ---------------------------------------------------------------- rollouts and evaluation
 def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, buffer=None, on_step=None):
-    """Step all `envs` side by side until each has finished `episodes_per_env` episodes or `frame_budget` frames are
-    spent, so that one batched forward picks every env's action: `policy(obs [n_envs, obs_dim]) -> actions`.
-    Every joint step of the active envs goes into `buffer` when given (Alg. 1 l.7-11; a time-limit end is stored as
-    not terminal) and to `on_step(env_ids, obs, next_obs, actions, rewards, terminated)`.
-    Returns each env's finished episodes' returns (an env that the budget stopped before it finished any episode
-    gets its partial return), the frames played, and each env's buffer rows."""
+    """Step all `envs` side by side (one batched `policy(obs [n_envs, obs_dim])`) until each has played
+    `episodes_per_env` episodes or `frame_budget` frames are spent; every step goes into `buffer` (Alg. 1 l.7-11; a
+    time-limit end is not terminal) and to `on_step(env_ids, obs, next_obs, actions, rewards, terminated)`. Returns
+    each env's returns (a partial one if the budget stopped its first episode), the frames, each env's buffer rows."""
     n = len(envs)
     rows = [[] for _ in range(n)]
     obs = np.stack([env.reset()[0] for env in envs]).astype(np.float32)
@@ -699,8 +679,7 @@ def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, buffer=No
 
 def actor_policy(actor: Actor, device, deterministic: bool, members=None, one_member_per_env: bool = False,
                  generator: Optional[torch.Generator] = None):
-    """Wrap an Actor as a `play_episodes` policy: env i is played by member i, or all envs by one actor. Sampled
-    actions draw their noise from `generator` when one is given (diagnostics), else from torch's global state."""
+    """An Actor as a `play_episodes` policy: env i played by member i, or all by one (noise from `generator`)."""
 
     @torch.no_grad()
     def policy(obs):

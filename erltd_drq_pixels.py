@@ -4,8 +4,8 @@
 # its names and lines; what differs is what pixels change (DMC env and rendering, conv encoder, random-shift
 # augmentation, frame-stack replay buffer, DrQ's target and critic averaging). Below the "run machinery" ruler lives
 # what a first reading may skip (argument checks, the DMC pixel environment, checkpoints and resume, signals, the
-# Q-bias diagnostic, NaN guard, tracking, logging and progress). "Alg. 1 l.N" points at the paper's Algorithm 1, "eq. (N)" at its equations; README.md lists where we
-# deviate.
+# Q-bias diagnostic, NaN guard, tracking, logging and progress). "Alg. 1 l.N" points at the paper's Algorithm 1,
+# "eq. (N)" at its equations; README.md lists where we deviate.
 from __future__ import annotations  # lazy: the choices of --backup and --mutation are the tables below
 
 import collections
@@ -132,8 +132,7 @@ class Args:
     mutation_scale: float = 0.1
     """mutation noise relative to |gradient| (distill*) or to |weight| (gaussian)"""
     distill_noise: Literal["independent", "shared"] = "independent"
-    """noise z of teacher and student actions in distillation: independent (authors' code) or one z for both (then a
-    fresh copy of its own teacher has gradient 0 and is not mutated)"""
+    """distillation's noise z of teacher and student: independent (authors' code) or one z for both (a copy: no g)"""
     dynamic_batch: bool = True
     """updates that pay for the population's frames use B = int(batch_size*|D|/capacity) + 32 (primacy-bias remedy)"""
 
@@ -181,8 +180,7 @@ class Args:
     print_freq: int = 10_000
     """print a progress line every this many frames"""
     checkpoint_freq: int = 100_000
-    """write the complete training state to `runs/<run>/checkpoint.pt` every this many frames, at the first generation
-    boundary past each multiple (0: never; SIGINT/SIGTERM write one anyway)"""
+    """write the training state to `runs/<run>/checkpoint.pt` every this many frames (0: never; a signal writes one)"""
     resume: Optional[str] = None
     """continue the run of this checkpoint (a checkpoint.pt or its run folder) in the same folder, with its arguments"""
 
@@ -285,8 +283,7 @@ class Actor(nn.Module):
         return self.mean_head(x, members), log_std
 
     def sample(self, features: torch.Tensor, noise: Optional[torch.Tensor] = None, members=None):
-        """Reparameterised action tanh(mean + std*z)*scale + bias with z drawn per sample (unless given), and its
-        tanh-corrected log-probability."""
+        """Reparameterised action tanh(mean + std*z)*scale + bias and its tanh-corrected log-probability."""
         mean, log_std = self(features, members)
         if noise is None:
             noise = torch.randn_like(mean)
@@ -602,8 +599,8 @@ class EnsembleDrQ:
 
 # ---------------------------------------------------------------- population and distillation mutation
 class PerMemberAdam:
-    """Adam with its state kept per population member (dim 0 of every stacked parameter): each member has its own
-    distillation optimiser as in the authors' code, and a member overwritten by a copy starts with a fresh one."""
+    """Adam with per-member state (dim 0 of every stacked parameter), as the authors' own optimiser per member; a
+    member overwritten by a copy starts afresh."""
 
     def __init__(self, params, lr: float, betas=(0.9, 0.999), eps: float = 1e-8):
         self.params = list(params)
@@ -634,9 +631,8 @@ class PerMemberAdam:
 
 
 def select_next_generation(fitness: np.ndarray, num_elites: int, tournament_size: int, rng: np.random.Generator):
-    """Alg. 1 l.24-25 and ERL's selection: the best `num_elites` members are kept unchanged; M - e tournaments
-    (the best-ranked of `tournament_size` random members wins) pick the survivors; the others are replaced.
-    Returns (elites, survivors, replaced) as lists of member indices, elites best first."""
+    """Alg. 1 l.24-25, ERL's selection: the best `num_elites` are kept, M - e tournaments pick the survivors, the
+    others are replaced. Returns (elites, survivors, replaced), lists of member indices, elites best first."""
     rank = np.argsort(-np.asarray(fitness), kind="stable")
     elites = [int(i) for i in rank[:num_elites]]
     winners = {int(rank[rng.integers(len(rank), size=tournament_size).min()]) for _ in range(len(rank) - num_elites)}
@@ -646,8 +642,7 @@ def select_next_generation(fitness: np.ndarray, num_elites: int, tournament_size
 
 
 def refill_population(population: Actor, rl_actor: Actor, elites, replaced, optimizer: PerMemberAdam) -> list:
-    """The authors' RL-to-EA injection, every generation: the first replaced members become copies of the elites,
-    the rest copies of the RL actor. Returns the source of each replaced member ("elite" or "rl")."""
+    """The authors' RL-to-EA injection: the replaced become copies of the elites, then of the RL actor (sources)."""
     sources = []
     for j, member in enumerate(replaced):
         if j < len(elites):
@@ -664,16 +659,13 @@ def refill_population(population: Actor, rl_actor: Actor, elites, replaced, opti
 def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor: Actor,
             buffer: FrameStackReplayBuffer, optimizer: PerMemberAdam, steps: int, batch_size: int, encode,
             noise: str = "independent"):
-    """Distillation (paper, "Distillation Mutation"): `steps` Adam steps of every student on
-    0.5 * mean((a_student - a_teacher)^2) over replay states, then one more batch whose gradient g is kept in
-    `population`'s .grad (no step) to steer the mutation. Teacher and student actions are reparameterised samples
-    with independent noise (authors' code), so a copy of its own teacher still gets a gradient; `noise="shared"`
-    uses one z per state for both, which makes the loss zero only when the two policies agree in mean and spread.
-    All students are distilled in one batched pass (their weights are disjoint slices, so the summed loss gives
-    each its own gradient). The states are the shared encoder's conv features of replayed observations (no
-    augmentation, no next observations), so only the heads learn; every step encodes one batch that all students
-    share, since the conv trunk is most of the cost and does not change here.
-    Returns the per-student loss of the first and of the last batch."""
+    """Distillation (paper, "Distillation Mutation"): `steps` Adam steps of every student on 0.5 * mean((a_student -
+    a_teacher)^2) over replay states, then one more batch whose gradient g stays in .grad to steer the mutation.
+    Independent noise for teacher and student (authors' code) gives a copy of its own teacher a gradient too. All
+    students in one batched pass (disjoint weight slices: the summed loss gives each its own gradient). The states
+    are the shared encoder's conv features of replayed observations (no augmentation, no next observations), so
+    only the heads learn; every step encodes one batch that all students share, since the conv trunk is most of the
+    cost and does not change here. Returns the per-student loss of the first and of the last batch."""
     students_t = torch.as_tensor(students, device=buffer.device)
     elite_mask = torch.as_tensor(teacher_is_elite, device=buffer.device).view(-1, 1, 1)
     n = len(students)
