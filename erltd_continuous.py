@@ -1,9 +1,8 @@
 # ERL-TD on SAC for gymnasium MuJoCo from proprioceptive state (Chen et al., "ERL-TD: Evolutionary Reinforcement
 # Learning Enhanced with Truncated Variance and Distillation Mutation", AAAI 2024). Read top to bottom: arguments,
-# networks, replay buffer, truncated-variance backup, SAC learner, population and distillation mutation, rollouts,
-# one generation, the training loop; below the "run machinery" ruler lives what a first reading may skip (argument
-# checks, --compile, checkpoints and resume, signals, the Q-bias diagnostic, NaN guard, tracking, logging, progress);
-# "Alg. 1 l.N" is the paper's Algorithm 1, "eq. (N)" its equations; README.md lists where we deviate.
+# networks, replay buffer, truncated-variance backup, SAC learner, population and mutation, rollouts, one generation,
+# the training loop; below the "run machinery" ruler, what a first reading may skip. "Alg. 1 l.N" is the paper's
+# Algorithm 1, "eq. (N)" its equations; README.md lists where we deviate.
 from __future__ import annotations  # lazy: the choices of --backup and --mutation are the tables below
 
 import ctypes
@@ -143,6 +142,8 @@ class Args:
     """the critics' hidden activation: leaky ReLU (authors' code) or ReLU (CleanRL)"""
     noise_per: Literal["sample", "batch"] = "sample"
     """z of the updates' and distillation's sampled actions: one per sample (SAC) or one per batch (authors' code)"""
+    tanh_correction: Literal["exact", "epsilon"] = "exact"
+    """log pi's tanh correction: exact, or log(scale (1 - tanh(u)^2) + 1e-7) (authors' code: bounded at saturation)"""
     episode_actor_steps: Literal["delayed", "every-update"] = "delayed"
     """actor, temperature and target steps during the RL actor's episode: delayed, or every update (authors' code)"""
 
@@ -229,9 +230,9 @@ class Actor(nn.Module):
     """n tanh-Gaussian policies batched [n, batch, dim]: n = 1 for the RL actor, n = M for the population."""
 
     def __init__(self, n: int, obs_dim: int, act_dim: int, hidden: int, action_low, action_high,
-                 log_std: str = "clamp"):
+                 log_std: str = "clamp", tanh_correction: str = "exact"):
         super().__init__()
-        self.tanh_log_std = log_std == "tanh"
+        self.tanh_log_std, self.tanh_epsilon = log_std == "tanh", tanh_correction == "epsilon"
         self.fc1 = EnsembleLinear(n, obs_dim, hidden)
         self.fc2 = EnsembleLinear(n, hidden, hidden)
         self.mean_head = EnsembleLinear(n, hidden, act_dim)
@@ -259,8 +260,10 @@ class Actor(nn.Module):
             noise = torch.randn_like(mean)
         u = torch.addcmul(mean, log_std.exp(), noise)
         action = torch.addcmul(self.action_bias, torch.tanh(u), self.action_scale)
-        # log N(u; mean, std) - log|d action / d u|, with log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)); the
-        # constant terms (log sqrt(2 pi), 2 log 2, log scale) are summed once, in log_prob_offset
+        if self.tanh_epsilon:  # --tanh-correction epsilon (authors' code): at most -log 1e-7 where an action saturates
+            log_det = torch.log(self.action_scale * (1 - torch.tanh(u).pow(2)) + 1e-7)
+            return action, (-0.5 * noise.pow(2) - log_std - log_det).sum(-1) - 0.5 * math.log(2 * math.pi) * u.shape[-1]
+        # log N(u; mean, std) - log|da/du|, log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)); constants: offset
         log_prob = (2 * (u + F.softplus(-2 * u)) - 0.5 * noise.pow(2) - log_std).sum(-1)
         return action, log_prob + self.log_prob_offset
 
@@ -395,7 +398,8 @@ class EnsembleSAC:
 
     def __init__(self, obs_dim, act_dim, action_low, action_high, args: Args, buffer: ReplayBuffer, device):
         self.args, self.buffer = args, buffer
-        new_actor = lambda: Actor(1, obs_dim, act_dim, args.actor_hidden, action_low, action_high, args.actor_log_std)
+        new_actor = lambda: Actor(1, obs_dim, act_dim, args.actor_hidden, action_low, action_high, args.actor_log_std,
+                                  args.tanh_correction)
         new_critic = lambda: EnsembleCritic(args.num_q, obs_dim, act_dim, args.critic_hidden, args.critic_layers,
                                             args.critic_norm, args.critic_activation)
         self.actor, self.actor_target = new_actor().to(device), new_actor().to(device)
@@ -476,8 +480,7 @@ class EnsembleSAC:
                 "q/sigma_history_std": history_std.mean()}
 
     def actor_and_alpha_step(self, obs, noise) -> dict:
-        """Alg. 1 l.21: one actor step, then one temperature step towards the target entropy -|A|. The two losses
-        share one backward pass: they have no parameter in common and the temperature's sees log pi detached."""
+        """Alg. 1 l.21: an actor and a temperature step (towards -|A|) in one backward pass: no shared parameter."""
         args = self.args
         actor_loss, log_prob = self.actor_loss(obs, self.log_alpha.detach().exp(), noise)
         stats, loss = {"losses/actor_loss": actor_loss.detach()}, actor_loss
@@ -497,8 +500,7 @@ class EnsembleSAC:
 
 # ---------------------------------------------------------------- population and distillation mutation
 class PerMemberAdam:
-    """Adam with per-member state (dim 0 of every stacked parameter), as the authors' own optimiser per member; a
-    member overwritten by a copy starts afresh."""
+    """Adam with per-member state (dim 0 of the stacked parameters), as the authors' one per member; copies reset."""
 
     def __init__(self, params, lr: float, betas=(0.9, 0.999), eps: float = 1e-8):
         self.params = list(params)
@@ -559,9 +561,8 @@ def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor:
             noise_per: str = "sample"):
     """Distillation (paper, "Distillation Mutation"): `steps` Adam steps of every student on 0.5 * mean((a_student -
     a_teacher)^2) over replay states, then one more batch whose gradient g stays in .grad to steer the mutation.
-    Independent noise for teacher and student (authors' code) gives a copy of its own teacher a gradient too. All
-    students in one batched pass (disjoint weight slices: the summed loss gives each its own gradient). Returns the
-    per-student loss of the first and of the last batch."""
+    Independent noise for teacher and student (authors' code) gives a copy of its own teacher a gradient too. One
+    pass for all students (disjoint weight slices); returns each student's loss on the first and on the last batch."""
     students_t = torch.as_tensor(students, device=buffer.device)
     elite_mask = torch.as_tensor(teacher_is_elite, device=buffer.device).view(-1, 1, 1)
     n, obs_dim = len(students), buffer.obs.shape[1]
@@ -610,8 +611,7 @@ class Mutation(NamedTuple):
     log_std_only: bool = False  # the log-std head's weight only (else every weight matrix)
 
 
-# --mutation: how the students (every member but the elites) are mutated after distillation (paper, "Distillation
-# Mutation"); a new operator is one delta function and one entry here.
+# --mutation: how the students (all but the elites) change after distillation; a new operator: a delta, an entry.
 MUTATIONS = {"distill": Mutation(distill_delta, distills=True),
              "distill-authors": Mutation(distill_authors_delta, distills=True, log_std_only=True),
              "gaussian": Mutation(gaussian_delta, distills=False),
@@ -636,10 +636,9 @@ def mutate(population: Actor, students, mutation: str, scale: float) -> torch.Te
 
 # ---------------------------------------------------------------- rollouts and evaluation
 def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, buffer=None, on_step=None):
-    """Step all `envs` side by side (one batched `policy(obs [n_envs, obs_dim])`) until each has played
-    `episodes_per_env` episodes or `frame_budget` frames are spent; every step goes into `buffer` (Alg. 1 l.7-11; a
-    time-limit end is not terminal) and to `on_step(env_ids, obs, next_obs, actions, rewards, terminated)`. Returns
-    each env's returns (a partial one if the budget stopped its first episode), the frames, each env's buffer rows."""
+    """Step all `envs` side by side (one batched `policy(obs [n_envs, obs_dim])`) until each played `episodes_per_env`
+    episodes or `frame_budget` frames are spent, into `buffer` (Alg. 1 l.7-11; time-limit ends not terminal) and
+    `on_step`. Returns each env's returns (partial if the budget cut its first), the frames, each env's buffer rows."""
     n = len(envs)
     rows = [[] for _ in range(n)]
     obs = np.stack([env.reset()[0] for env in envs]).astype(np.float32)
@@ -800,7 +799,8 @@ def main(args: Args) -> dict:
         compile_learner(sac)  # below the ruler: the same two steps through torch.compile
     population, distill_optimizer = None, None
     if args.pop_size:  # Alg. 1 l.4
-        population = Actor(args.pop_size, obs_dim, act_dim, args.actor_hidden, low, high, args.actor_log_std).to(device)
+        population = Actor(args.pop_size, obs_dim, act_dim, args.actor_hidden, low, high, args.actor_log_std,
+                           args.tanh_correction).to(device)
         distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
     rl_policy = actor_policy(sac.actor, device, deterministic=False)
     state = LoopState(next_eval=args.eval_freq or math.inf, next_bias=args.bias_eval_freq or math.inf,
@@ -1145,7 +1145,8 @@ def load_checkpoint(path, device="cpu", flag="checkpoint"):
     ckpt = read_checkpoint(path, flag)
     args = ckpt["args"]
     new_actor = lambda n: Actor(n, ckpt["obs_dim"], ckpt["act_dim"], args["actor_hidden"], ckpt["action_low"],
-                                ckpt["action_high"], args.get("actor_log_std", "clamp")).to(device)
+                                ckpt["action_high"], args.get("actor_log_std", "clamp"),
+                                args.get("tanh_correction", "exact")).to(device)
     rl_actor = new_actor(1)
     rl_actor.load_state_dict(ckpt["rl_actor"])
     elite = None

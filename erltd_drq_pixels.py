@@ -289,8 +289,7 @@ class Actor(nn.Module):
             noise = torch.randn_like(mean)
         u = torch.addcmul(mean, log_std.exp(), noise)
         action = torch.addcmul(self.action_bias, torch.tanh(u), self.action_scale)
-        # log N(u; mean, std) - log|d action / d u|, with log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)); the
-        # constant terms (log sqrt(2 pi), 2 log 2, log scale) are summed once, in log_prob_offset
+        # log N(u; mean, std) - log|da/du|, log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)); constants: offset
         log_prob = (2 * (u + F.softplus(-2 * u)) - 0.5 * noise.pow(2) - log_std).sum(-1)
         return action, log_prob + self.log_prob_offset
 
@@ -578,8 +577,7 @@ class EnsembleDrQ:
             self.stats.setdefault(key, []).append(value)
 
     def actor_and_alpha_step(self, obs) -> dict:
-        """Alg. 1 l.21: one actor step, then one temperature step towards the target entropy -|A|. The two losses
-        share one backward pass: they have no parameter in common and the temperature's sees log pi detached."""
+        """Alg. 1 l.21: an actor and a temperature step (towards -|A|) in one backward pass: no shared parameter."""
         args = self.args
         actor_loss, log_prob = self.actor_loss(obs, self.log_alpha.detach().exp())
         stats, loss = {"losses/actor_loss": actor_loss.detach()}, actor_loss
@@ -599,8 +597,7 @@ class EnsembleDrQ:
 
 # ---------------------------------------------------------------- population and distillation mutation
 class PerMemberAdam:
-    """Adam with per-member state (dim 0 of every stacked parameter), as the authors' own optimiser per member; a
-    member overwritten by a copy starts afresh."""
+    """Adam with per-member state (dim 0 of the stacked parameters), as the authors' one per member; copies reset."""
 
     def __init__(self, params, lr: float, betas=(0.9, 0.999), eps: float = 1e-8):
         self.params = list(params)
@@ -712,8 +709,7 @@ class Mutation(NamedTuple):
     log_std_only: bool = False  # the log-std head's weight only (else every weight matrix)
 
 
-# --mutation: how the students (every member but the elites) are mutated after distillation (paper, "Distillation
-# Mutation"); a new operator is one delta function and one entry here.
+# --mutation: how the students (all but the elites) change after distillation; a new operator: a delta, an entry.
 MUTATIONS = {"distill": Mutation(distill_delta, distills=True),
              "distill-authors": Mutation(distill_authors_delta, distills=True, log_std_only=True),
              "gaussian": Mutation(gaussian_delta, distills=False),

@@ -1,6 +1,7 @@
 """benchmark/run.py (local pool, local Ray when installed), benchmark/report.py on event files written here, and
 benchmark/count_flops.py."""
 import importlib.util
+import dataclasses
 import json
 import os
 import subprocess
@@ -342,3 +343,21 @@ def test_speed_against_pairs_the_two_checkouts_round_by_round(tmp_path, monkeypa
     table = out.read_text()
     assert f"| (d) / (d0): this checkout's --compile against {other}'s | 0.82 | 0.75, 0.90 |" in table
     assert "(a) ERL-TD" not in table and "(d) / (a)" not in table
+
+
+def test_every_named_variant_is_a_valid_command_line_of_its_scripts():
+    """A variant's flags are only read when a grid starts its jobs: a typo there would cost a grid, so every named
+    variant must parse (tyro, as the script's own `__main__`) and pass validate_args for the state script, and for the
+    pixel script where all its flags exist there."""
+    import tyro
+    import erltd_continuous
+    import erltd_drq_pixels
+    pixel_flags = {"--" + f.name.replace("_", "-") for f in dataclasses.fields(erltd_drq_pixels.Args)}
+    checked_pixels = 0  # the pixel script lacks the state-only flags (--noise-per, ...): not every variant runs there
+    for flags in run.VARIANTS.values():
+        args = tyro.cli(erltd_continuous.Args, args=erltd_continuous.refuse_renamed_flags(list(flags)))
+        erltd_continuous.validate_args(args)
+        if all(f in pixel_flags | {"--no-" + f[2:] for f in pixel_flags} for f in flags if f.startswith("--")):
+            erltd_drq_pixels.validate_args(tyro.cli(erltd_drq_pixels.Args, args=list(flags)))
+            checked_pixels += 1
+    assert "authors-flags+tanh-epsilon" in run.VARIANTS and checked_pixels >= 10

@@ -234,6 +234,27 @@ def test_actor_draws_noise_per_sample_and_corrects_the_log_prob_for_tanh(low, hi
     assert torch.allclose(actor.deterministic_action(obs), scale * torch.tanh(mean) + bias)
 
 
+@pytest.mark.parametrize("correction", ["exact", "epsilon"])
+def test_log_prob_tanh_correction_exact_or_bounded_as_the_authors(correction):
+    """log pi(a|s) = log N(u; m, s) - log(scale (1 - tanh(u)^2)); --tanh-correction epsilon adds the authors' 1e-7
+    inside the log, which bounds the correction of a saturated action at -log 1e-7 (exact: it keeps growing)."""
+    actor = erl.Actor(1, 3, 2, 16, [-2, -2], [2, 2], tanh_correction=correction)
+    with torch.no_grad():  # mean 0.5 (dim 0) and 12 (dim 1, saturated), std 1, whatever the state
+        actor.mean_head.weight.zero_(), actor.log_std_head.weight.zero_(), actor.log_std_head.bias.zero_()
+        actor.mean_head.bias.copy_(torch.tensor([0.5, 12.0]).view(1, 1, 2))
+    _, log_prob = actor.sample(torch.randn(1, 4, 3), noise=torch.zeros(1, 4, 2))  # u = the mean
+    eps = 1e-7 if correction == "epsilon" else 0.0
+    expected = sum(-0.5 * math.log(2 * math.pi) - math.log(2 * (1 - math.tanh(u) ** 2) + eps) for u in (0.5, 12.0))
+    # (float32: tanh(12) is 1, so the epsilon case is log 1e-7 there, 3e-3 from float64)
+    assert log_prob.shape == (1, 4) and torch.allclose(log_prob, torch.full((1, 4), expected), atol=5e-3)
+    args = erl.Args(num_q=2, critic_hidden=8, actor_hidden=16, tanh_correction=correction)
+    sac = erl.EnsembleSAC(3, 2, -2 * np.ones(2), 2 * np.ones(2), args, erl.ReplayBuffer(10, 3, 2, 15, "cpu"),
+                          torch.device("cpu"))
+    for net in (sac.actor, sac.actor_target):  # the flag reaches the actors whose log pi the losses use
+        net.load_state_dict(actor.state_dict())
+        assert torch.allclose(net.sample(torch.randn(1, 4, 3), torch.zeros(1, 4, 2))[1], log_prob)
+
+
 def test_tanh_log_std_lies_in_cleanrl_bounds_and_starts_at_its_midpoint():
     torch.manual_seed(0)
     actor = erl.Actor(1, 3, 2, 16, [-1, -1], [1, 1], log_std="tanh")
