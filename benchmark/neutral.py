@@ -8,7 +8,10 @@ Every configuration runs on the CPU with one thread and the deterministic defaul
 (SIGKILL) after its first checkpoint and resumed. What is compared: the summary line without its timing and paths
 (frames, generations, updates, every evaluation of RL actor and elite, the final return) and a SHA-256 over the
 saved model's tensors (RL actor, critic, population). A configuration's name is its key, so a flag that is renamed
-only changes the flags below, never the recorded numbers.
+only changes the flags below, never the recorded numbers. Bitwise holds on one machine with one set of packages
+(another CPU or venv moves the last digits: on 2026-12-17's machine the committed baseline differs for c38dc09 too,
+which matched it bitwise on the machine before), so on a new machine record the before from a worktree of the earlier
+commit, then check.
 """
 import argparse
 import glob
