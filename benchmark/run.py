@@ -73,6 +73,9 @@ VARIANTS = {
     # every behaviour of the authors' code that is a flag of ours (their defaults are ours otherwise): their mutation,
     # one noise z per batch, an actor step with every update of the RL actor's episode
     "authors-flags": ["--mutation", "distill-authors", "--noise-per", "batch", "--episode-actor-steps", "every-update"],
+    # each of authors-flags' two SAC-side behaviours alone (distill-authors is the third)
+    "noise-per-batch": ["--noise-per", "batch"],
+    "every-update-actor-steps": ["--episode-actor-steps", "every-update"],
     # and their log pi: the tanh correction with 1e-7 inside the log
     "authors-flags+tanh-epsilon": ["--mutation", "distill-authors", "--noise-per", "batch", "--episode-actor-steps",
                                    "every-update", "--tanh-correction", "epsilon"],
