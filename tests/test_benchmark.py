@@ -246,6 +246,9 @@ def score_rows(table_text):
     ("halfcheetah-lag-50k", "table.md", "--frames 10000 20000 30000 50000"),
     ("sac-parity-50k", "eval_return/table.md", "--frames 10000 20000 30000 50000 --tag eval/return"),
     ("authors-50k", "table.md", "--frames 10000 20000 30000 40000 50000 --tag eval/rl_return --reference authors"),
+    ("sac-settings-50k", "table.md",  # beside sac-parity-50k's three sac-cleanrl seeds, the variants' common start
+     "results/sac-parity-50k/HalfCheetah-v4/sac-cleanrl --frames 10000 20000 30000 50000 --reference sac-cleanrl "
+     "--reps 20"),
     ("mujoco-100k", "table.md", "--frames 25000 50000 100000 --reps 20"),  # reps: aggregate.md is not compared
     ("mujoco-100k", "last-20k/rl_return/table.md",
      "--frames 50000 100000 --window 20000 --tag eval/rl_return --reps 20")])
@@ -254,7 +257,8 @@ def test_report_regenerates_a_committed_table_from_what_is_committed(tmp_path, f
     each job's done.json evaluation history."""
     results = os.path.join(ROOT, "benchmark", "results", folder)
     committed = open(os.path.join(results, table)).read()
-    assert report.main([results, *flags.split(), "--out", str(tmp_path)]) == 0
+    flags = [os.path.join(ROOT, "benchmark", f) if f.startswith("results/") else f for f in flags.split()]
+    assert report.main([results, *flags, "--out", str(tmp_path)]) == 0
     regenerated = (tmp_path / "table.md").read_text()
     assert score_rows(regenerated) == score_rows(committed) and score_rows(committed)
 
