@@ -7,13 +7,16 @@ from __future__ import annotations  # lazy: the choices of --backup and --mutati
 
 import ctypes
 import glob
+import hashlib
 import json
 import math
 import os
 import pickle
+import platform
 import random
 import re
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -1273,6 +1276,56 @@ def unique_run_name(log_dir: str, base: str) -> str:
     fail(f"cannot find a free run name {base}-N under --log-dir {log_dir}")
 
 
+def provenance(device) -> dict:
+    """What made this run, so that it can be rerun with the same software: the project's commit and whether the
+    checkout differed from it, this script's digest, the versions that decide the numbers, a digest of every
+    installed package (`pip freeze`'s name==version lines, sorted), the CPU or GPU and the thread count."""
+    from importlib import metadata
+
+    here = os.path.dirname(os.path.abspath(__file__))
+
+    def git(*words):
+        try:
+            return subprocess.run(["git", "-C", here, *words], capture_output=True, text=True, timeout=30,
+                                  check=True).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return None  # a copied script, outside a checkout
+
+    def version(package):
+        try:
+            return metadata.version(package)
+        except metadata.PackageNotFoundError:
+            return None
+
+    commit = git("rev-parse", "HEAD")
+    with open(os.path.abspath(__file__), "rb") as f:
+        script_sha256 = hashlib.sha256(f.read()).hexdigest()
+    frozen = sorted({f"{d.metadata['Name']}=={d.version}" for d in metadata.distributions()}, key=str.lower)
+    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")),
+               None) if os.path.isfile("/proc/cpuinfo") else None
+    return {"commit": commit, "dirty": None if commit is None else bool(git("status", "--porcelain",
+                                                                         "--untracked-files=no")),
+            "script": os.path.basename(__file__), "script_sha256": script_sha256, "python": platform.python_version(),
+            **{name: version(name) for name in ("torch", "mujoco", "gymnasium", "dm_control", "numpy")},
+            "packages_sha256": hashlib.sha256("\n".join(frozen).encode()).hexdigest(),
+            "cpu": cpu or platform.processor() or None, "cpus": os.cpu_count(),
+            "gpu": torch.cuda.get_device_name(device) if torch.device(device).type == "cuda" else None,
+            "threads": torch.get_num_threads(), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+
+
+def record_provenance(run_dir: str, device, resumed_at: Optional[int]) -> None:
+    """Appends this process's provenance to the run folder's provenance.json: one record for the start and one
+    for each --resume, so that a run continued on other software says so."""
+    path = os.path.join(run_dir, "provenance.json")
+    records = []
+    if resumed_at is not None and os.path.isfile(path):
+        with open(path) as f:
+            records = json.load(f)
+    records.append({**provenance(device), "resumed_at_frame": resumed_at})
+    with open(path, "w") as f:
+        json.dump(records, f, indent=1)
+
+
 @dataclass
 class Run:
     """Where a run lives: its name and folder, its checkpoint's path, and the checkpoint it resumes (or None)."""
@@ -1350,6 +1403,7 @@ class RunMachinery:
             self.restore(run.ckpt)
             print(f"resumed {run.name} at frame {state.frames}", flush=True)
         os.makedirs(run.dir, exist_ok=True)
+        record_provenance(run.dir, device, state.frames if run.ckpt is not None else None)
         self.tracking = start_tracking(args, run.name, run.dir)
         self.writer = SummaryWriter(run.dir, purge_step=state.frames if run.ckpt is not None else None)  # no duplicates
         if run.ckpt is None:

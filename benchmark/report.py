@@ -60,6 +60,8 @@ def find_runs(folders):
                 if not has_events_below and (len(os.path.basename(folder).split("__")) >= 4 or "log.txt" in names):
                     skipped.append((folder, "no event file" + (" (see its log.txt)" if "log.txt" in names else "")))
                 continue
+            if f"{os.sep}drq_workspace{os.sep}" in f"{folder}{os.sep}":
+                continue  # DrQ's own TensorBoard log (drq_compat.py writes the run that is read)
             parsed = parse_run_name(os.path.basename(folder))
             if parsed is None:
                 skipped.append((folder, "name is not <env>__<variant>__<seed>__<time>"))
@@ -118,6 +120,47 @@ def collect(folders, tag, frames, window=0):
                 if value_at(run, f, window) is None:
                     skipped.append((run["path"], f"too short for {f} frames (last {tag} at {int(run['steps'][-1])})"))
     return groups, skipped
+
+
+def read_provenance(path):
+    """The provenance records of a run: its folder's provenance.json (our scripts: one record per process, start and
+    resumes) or its job folder's (a reference's, two levels up: <job>/runs/<run>); [] where none was written."""
+    for folder in (path, os.path.dirname(os.path.dirname(path))):
+        candidate = os.path.join(folder, "provenance.json")
+        if os.path.isfile(candidate):
+            with open(candidate) as f:
+                records = json.load(f)
+            return records if isinstance(records, list) else [records]
+    return []
+
+
+def provenance_warnings(groups):
+    """One line per code (one of our scripts, or a reference's checkout) whose runs in this table mix versions of
+    the algorithm (our script's digest; a reference's commit and local changes) or of the installed packages
+    (the digest of pip freeze), naming which runs have which; and one where some runs record no provenance."""
+    by_code, unrecorded, recorded = defaultdict(lambda: defaultdict(lambda: defaultdict(list))), [], 0
+    for (env, variant), members in sorted(groups.items()):
+        for run in sorted(members, key=lambda r: r["seed"]):
+            label = f"{env} {variant} seed {run['seed']}"
+            records = read_provenance(run["path"])
+            if not records:
+                unrecorded.append(label)
+            recorded += bool(records)
+            for record in records:
+                code = record.get("script") or f"{variant} ({record.get('code_dir')})"
+                algorithm = (record.get("script_sha256") or f"{record.get('code_commit')}"
+                             f"{'+' + record['code_diff_sha256'][:8] if record.get('code_diff_sha256') else ''}")
+                by_code[code]["algorithm"][str(algorithm)[:12]].append(label)
+                by_code[code]["packages"][str(record.get("packages_sha256"))[:12]].append(label)
+    lines = []
+    for code, kinds in sorted(by_code.items()):
+        for kind, what in (("algorithm", "versions of the algorithm"), ("packages", "installed packages (pip freeze)")):
+            if len(kinds[kind]) > 1:
+                lines.append(f"mixed provenance: {code} runs mix {what}: " + "; ".join(
+                    f"{digest}: {', '.join(sorted(set(labels)))}" for digest, labels in sorted(kinds[kind].items())))
+    if recorded and unrecorded:
+        lines.append(f"mixed provenance: no provenance.json for {', '.join(unrecorded)}")
+    return lines
 
 
 def value_at(run, frame, window=0):
@@ -328,13 +371,17 @@ def main(argv=None):
     if not groups:
         print(f"no usable runs below {', '.join(args.folders)}", file=sys.stderr)
         return 1
+    warnings = provenance_warnings(groups)
+    for line in warnings:
+        print(line)
     os.makedirs(out, exist_ok=True)
     plot_curves(groups, os.path.join(out, "curves.png"), args.tag)
     per_seed = [""] + seed_table(groups, args.frames, args.tag, args.window, args.digits,
                                  args.learning_from) if args.per_seed else []
     text = "\n".join(score_table(groups, args.frames, args.tag, args.window, args.digits) + [""]
                      + speed_table(groups, args.learning_from) + per_seed
-                     + ([""] + ["Skipped:"] + [f"- {p}: {r}" for p, r in skipped] if skipped else []))
+                     + ([""] + ["Skipped:"] + [f"- {p}: {r}" for p, r in skipped] if skipped else [])
+                     + ([""] + warnings if warnings else []))
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(text + "\n")
     print(text)

@@ -33,6 +33,17 @@ through benchmark/authors_compat.py with `--authors-python` from a venv that has
 scipy, fastrand and tensorboard, at their defaults with the grid's env, seed and frames (`--authors-extra` adds
 their own flags); its test returns land as `eval/rl_return` in the job's `runs/<env>__authors__<seed>__<time>`
 (local pool only; their code has no checkpoint, so an interrupted job restarts).
+
+The variant `drq-authors` runs DrQ's own code (`--drq-dir`, a checkout of denisyarats/drq, unmodified) through
+benchmark/drq_compat.py with `--drq-python` from a venv that has torch, dm_control, gymnasium, kornia,
+scikit-image, scipy, termcolor, imageio, omegaconf and tensorboard, at their config.yaml with the grid's env, seed,
+frames, threads and the batch size of `--extra` (`--drq-extra` adds drq_compat.py flags, e.g. the evaluation
+schedule); its evaluations land as `eval/return` in the job's `runs/<env>__drq-authors__<seed>__<time>`, and an
+interrupted job resumes from the compat's checkpoint of their Workspace (local pool only).
+
+Every reference job's folder gets a `provenance.json` written by the reference's own python
+(benchmark/provenance.py): its code's commit and a digest of any change to it, this project's commit, the versions;
+our scripts write theirs into their run folders.
 """
 import argparse
 import concurrent.futures
@@ -123,7 +134,29 @@ def authors_command(python, authors_dir, env_id, seed, total_timesteps, extra):
             "--exp-name", "authors", "--log-dir", "runs", "--", f"-env={env_id}", f"-seed={seed}", *extra]
 
 
-REFERENCES = ("cleanrl", "authors")  # variants that run someone else's code, not one of our scripts
+def drq_command(python, drq_dir, env_id, seed, total_timesteps, batch_size, extra):
+    compat = os.path.join(ROOT, "benchmark", "drq_compat.py")
+    cmd = [python, compat, "--drq-dir", drq_dir, "--env-id", env_id, "--seed", str(seed), "--total-timesteps",
+           str(total_timesteps or 500_000), "--exp-name", "drq-authors", "--log-dir", "runs"]
+    return cmd + (["--batch-size", str(batch_size)] if batch_size else []) + extra
+
+
+REFERENCES = ("cleanrl", "authors", "drq-authors")  # variants that run someone else's code, not one of our scripts
+DRQ_CHECKPOINT = os.path.join("drq_workspace", "checkpoint.pt")  # drq_compat.py's, in the job folder
+
+
+def write_reference_provenance(cmd, workdir, code_dir, threads):
+    """provenance.json of a reference job, written by the reference's own python (its versions, not ours)."""
+    script = os.path.join(ROOT, "benchmark", "provenance.py")
+    with open(os.path.join(workdir, "provenance.json"), "w") as out:
+        subprocess.run([cmd[0], script, "--code-dir", code_dir, "--threads", str(threads or 1)], stdout=out,
+                       check=False)
+
+
+def extra_value(extra, flag):
+    """The value that --extra gives `flag` (the last one), or None: a reference takes the grid's batch size."""
+    values = [extra[i + 1] for i in range(len(extra) - 1) if extra[i] == flag]
+    return values[-1] if values else None
 
 
 def latest_checkpoint(workdir):
@@ -143,28 +176,34 @@ def strict_summary(text):
         return None
 
 
-def run_job(cmd, workdir, threads=None, reference="cleanrl"):
+def run_job(cmd, workdir, threads=None, reference="cleanrl", code_dir=None):
     """Run one job in `workdir` (its log goes to log.txt); returns (exit code, the script's summary or None).
-    A job that is not one of our scripts (a reference: CleanRL or the authors' code) has no summary line: its summary
-    records the reference and the command, once it exited 0 and left a TensorBoard run."""
+    A job that is not one of our scripts (a reference: CleanRL's, the authors' or DrQ's code) has no summary line: its
+    summary records the reference and the command, once it exited 0 and left a TensorBoard run; its provenance.json
+    is written first, by its own python, with the commit of `code_dir` (its checkout)."""
     os.makedirs(workdir, exist_ok=True)
     ours = os.path.basename(cmd[0]) in (STATE_SCRIPT, PIXEL_SCRIPT)
     resume = latest_checkpoint(workdir) if ours else None
     if resume:  # an interrupted or lost job: continue it (the checkpoint holds its arguments)
         cmd = cmd + ["--resume", resume]
-    if not ours:  # a reference has no checkpoint: a restarted job starts clean, never beside a partial run
+    elif reference == "drq-authors" and os.path.isfile(os.path.join(workdir, DRQ_CHECKPOINT)):
+        resume = DRQ_CHECKPOINT  # drq_compat.py's checkpoint of their Workspace
+        cmd = cmd + ["--resume"]
+    elif not ours:  # the other references have no checkpoint: a restarted job starts clean, never beside a partial run
         import shutil
 
         for name in os.listdir(workdir):
             if name != "log.txt" and os.path.isdir(os.path.join(workdir, name)):
                 shutil.rmtree(os.path.join(workdir, name))
+    if not ours:
+        write_reference_provenance(cmd, workdir, code_dir or os.path.dirname(os.path.abspath(cmd[1])), threads)
     env = dict(os.environ)
     if not ours:  # CleanRL: its package on the path, torch's threads from OMP_NUM_THREADS
         env["PYTHONPATH"] = os.path.dirname(os.path.dirname(os.path.abspath(cmd[1])))
         env["OMP_NUM_THREADS"] = str(threads or 1)
     with open(os.path.join(workdir, "log.txt"), "a" if resume else "w") as log:
         if resume:
-            log.write(f"\n[benchmark/run.py] resuming from {resume}/checkpoint.pt\n")
+            log.write(f"\n[benchmark/run.py] resuming from {resume if not ours else resume + '/checkpoint.pt'}\n")
             log.flush()
         rc = subprocess.run([sys.executable, "-W", "ignore", *cmd] if ours else cmd, stdout=log,
                             stderr=subprocess.STDOUT, cwd=workdir, env=env).returncode
@@ -261,6 +300,10 @@ def main(argv=None):
     parser.add_argument("--authors-python", help="python of the venv that runs the authors' code (variant authors)")
     parser.add_argument("--authors-dir", help="a checkout of 2019cyf/ERL-TD (for the variant authors)")
     parser.add_argument("--authors-extra", default="", help="run_re2.py flags of every authors job, e.g. '-pop_size=5'")
+    parser.add_argument("--drq-python", help="python of the venv that runs DrQ's code (variant drq-authors)")
+    parser.add_argument("--drq-dir", help="a checkout of denisyarats/drq (for the variant drq-authors)")
+    parser.add_argument("--drq-extra", default="", help="drq_compat.py flags of every drq-authors job, e.g. "
+                                                        "'--eval-freq 10000' (the batch size: --extra's)")
     args = parser.parse_args(argv)
 
     variants = {}
@@ -278,6 +321,12 @@ def main(argv=None):
                 parser.error("the variant authors needs --authors-python and an --authors-dir that holds run_re2.py")
             if args.ray or args.ray_address:
                 parser.error("the variant authors runs on the local pool only (drop --ray)")
+            variants[name] = None
+        elif name == "drq-authors":
+            if not (args.drq_python and args.drq_dir and os.path.isfile(os.path.join(args.drq_dir, "train.py"))):
+                parser.error("the variant drq-authors needs --drq-python and a --drq-dir that holds train.py")
+            if args.ray or args.ray_address:
+                parser.error("the variant drq-authors runs on the local pool only (drop --ray)")
             variants[name] = None
         elif flags:
             variants[name] = shlex.split(flags)
@@ -298,15 +347,22 @@ def main(argv=None):
                 if os.path.isfile(os.path.join(workdir, "done.json")):
                     skipped += 1
                     continue
+                code_dir = None
                 if name == "authors":
-                    cmd = authors_command(args.authors_python, os.path.abspath(args.authors_dir), env_id, seed,
-                                          args.total_timesteps, shlex.split(args.authors_extra))
+                    code_dir = os.path.abspath(args.authors_dir)
+                    cmd = authors_command(args.authors_python, code_dir, env_id, seed, args.total_timesteps,
+                                          shlex.split(args.authors_extra))
+                elif name == "drq-authors":
+                    code_dir = os.path.abspath(args.drq_dir)
+                    cmd = drq_command(args.drq_python, code_dir, env_id, seed, args.total_timesteps,
+                                      extra_value(extra, "--batch-size"), shlex.split(args.drq_extra))
+                    cmd += ["--threads", str(args.threads)]
                 elif flags is None:
                     cmd = cleanrl_command(args.cleanrl_python, args.cleanrl_script, env_id, seed,
                                           args.total_timesteps, shlex.split(args.cleanrl_extra))
                 else:
                     cmd = job_command(env_id, name, seed, flags, args.total_timesteps, args.threads, extra)
-                jobs.append((workdir, cmd, name if name in REFERENCES else None))
+                jobs.append((workdir, cmd, name if name in REFERENCES else None, code_dir))
     print(f"{len(jobs)} jobs to run, {skipped} already done (in {args.out})", flush=True)
     start, done, failed = time.time(), 0, []
 
@@ -334,7 +390,7 @@ def main(argv=None):
         ray.init(address=args.ray_address, runtime_env={"working_dir": tree}, log_to_driver=False)
         remote = ray.remote(num_cpus=args.threads, num_gpus=args.gpus)(run_job_on_ray_worker)
         pending = {remote.remote(cmd, os.path.abspath(workdir) if args.ray_shared_out else None): workdir
-                   for workdir, cmd, _ in jobs}
+                   for workdir, cmd, _, _ in jobs}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=args.progress_every)
             for ref in ready:
@@ -353,8 +409,8 @@ def main(argv=None):
         shutil.rmtree(tree, ignore_errors=True)
     elif jobs:
         with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
-            pending = {pool.submit(run_job, cmd, workdir, args.threads, reference or "cleanrl"): workdir
-                       for workdir, cmd, reference in jobs}
+            pending = {pool.submit(run_job, cmd, workdir, args.threads, reference or "cleanrl", code_dir): workdir
+                       for workdir, cmd, reference, code_dir in jobs}
             while pending:
                 finished, _ = concurrent.futures.wait(pending, timeout=args.progress_every,
                                                       return_when=concurrent.futures.FIRST_COMPLETED)
