@@ -372,10 +372,26 @@ class Stop(Exception):
     """Raised from their logger's hook once a signal's checkpoint is written: leaves their run() at that point."""
 
 
+class StopRequest:
+    """SIGINT/SIGTERM from the start on: noted here, acted on at the next episode start (checkpoint, then exit)."""
+
+    def __init__(self):
+        self.signum = None
+        self.previous = {s: signal.signal(s, self.ask) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def ask(self, signum, frame):
+        self.signum = signum
+        print(f"[drq_compat] signal {signum}: checkpoint at the next episode start, then exit", flush=True)
+
+    def restore(self):
+        for s, handler in self.previous.items():
+            signal.signal(s, handler)
+
+
 class Driver:
     """Their Workspace, with the hooks: checkpoints at episode starts, eval/return to our TensorBoard run."""
 
-    def __init__(self, workspace, writer, args, state):
+    def __init__(self, workspace, writer, args, state, stop):
         import torch
 
         self.workspace, self.writer, self.args, self.torch = workspace, writer, args, torch
@@ -384,7 +400,7 @@ class Driver:
         self.next_checkpoint = state.get("next_checkpoint", args.checkpoint_freq)
         self.run_name = state["run_name"]
         self.start = (workspace.step, time.time())
-        self.signum = None
+        self.stop = stop
         their_log = workspace.logger.log
 
         def log(key, value, step, n=1, log_frequency=1):
@@ -398,11 +414,11 @@ class Driver:
 
     def episode_start(self, step):
         frames = step * self.repeat
-        if self.signum is not None or (self.args.checkpoint_freq and frames >= self.next_checkpoint):
+        if self.stop.signum is not None or (self.args.checkpoint_freq and frames >= self.next_checkpoint):
             while self.args.checkpoint_freq and self.next_checkpoint <= frames:
                 self.next_checkpoint += self.args.checkpoint_freq
             self.save()
-        if self.signum is not None:
+        if self.stop.signum is not None:
             raise Stop()
 
     def write_eval(self, value, step):
@@ -424,10 +440,6 @@ class Driver:
         os.replace(temporary, self.checkpoint_path)  # a kill while writing keeps the last whole checkpoint
         print(f"[drq_compat] checkpoint at frame {self.workspace.step * self.repeat}: {self.checkpoint_path} "
               f"({os.path.getsize(self.checkpoint_path):,} bytes)", flush=True)
-
-    def on_signal(self, signum, frame):
-        self.signum = signum
-        print(f"[drq_compat] signal {signum}: checkpoint at the next episode start, then exit", flush=True)
 
 
 def parse_sets(pairs):
@@ -475,6 +487,7 @@ def main(argv=None):
     if args.resume and not os.path.isfile(checkpoint_path):
         parser.error(f"--resume: {checkpoint_path} does not exist (start without --resume)")
 
+    stop = StopRequest()
     import torch
     from torch.utils.tensorboard import SummaryWriter
 
@@ -504,8 +517,7 @@ def main(argv=None):
         set_workspace_state(workspace, saved)
         restore_logs(workspace.logger, saved["meters"], rows)
         print(f"[drq_compat] resumed {run_name} at frame {workspace.step * repeat}", flush=True)
-    driver = Driver(workspace, writer, args, {"run_name": run_name, **saved})
-    previous = {s: signal.signal(s, driver.on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    driver = Driver(workspace, writer, args, {"run_name": run_name, **saved}, stop)
     started = time.time()
     try:
         workspace.run()
@@ -513,9 +525,8 @@ def main(argv=None):
         writer.close()
         print(f"[drq_compat] interrupted at frame {workspace.step * repeat}; resume with --resume",
               file=sys.stderr, flush=True)
-        sys.exit(128 + driver.signum)
-    for s, handler in previous.items():
-        signal.signal(s, handler)
+        sys.exit(128 + stop.signum)
+    stop.restore()
     if args.checkpoint_freq and at_episode_end(workspace.env):
         while driver.next_checkpoint <= workspace.step * repeat:
             driver.next_checkpoint += args.checkpoint_freq

@@ -148,9 +148,10 @@ def provenance_warnings(groups):
             recorded += bool(records)
             for record in records:
                 code = record.get("script") or f"{variant} ({record.get('code_dir')})"
-                algorithm = (record.get("script_sha256") or f"{record.get('code_commit')}"
-                             f"{'+' + record['code_diff_sha256'][:8] if record.get('code_diff_sha256') else ''}")
-                by_code[code]["algorithm"][str(algorithm)[:12]].append(label)
+                algorithm = (record.get("script_sha256") or "")[:12] or (
+                    f"{str(record.get('code_commit'))[:12]}"  # a reference: its commit, + a digest of local changes
+                    f"{'+' + record['code_diff_sha256'][:8] if record.get('code_diff_sha256') else ''}")
+                by_code[code]["algorithm"][algorithm].append(label)
                 by_code[code]["packages"][str(record.get("packages_sha256"))[:12]].append(label)
     lines = []
     for code, kinds in sorted(by_code.items()):
@@ -371,9 +372,7 @@ def main(argv=None):
     if not groups:
         print(f"no usable runs below {', '.join(args.folders)}", file=sys.stderr)
         return 1
-    warnings = provenance_warnings(groups)
-    for line in warnings:
-        print(line)
+    warnings = provenance_warnings(groups)  # printed and written with the table
     os.makedirs(out, exist_ok=True)
     plot_curves(groups, os.path.join(out, "curves.png"), args.tag)
     per_seed = [""] + seed_table(groups, args.frames, args.tag, args.window, args.digits,

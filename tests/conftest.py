@@ -36,3 +36,27 @@ def assert_resumed_frames_per_second_are_its_own(run_dir, resumed_at):
     assert len(files) == 2 and logged, files
     for step, wall_time, sps in logged:
         assert step > resumed_at and sps <= 1.2 * (step - resumed_at) / (wall_time - opened) + 1, (step, sps)
+
+
+def assert_provenance_of_a_resumed_run(run_dir, script, resumed_at):
+    """provenance.json: one record for the start and one for the resume, each with this checkout's commit, the
+    script's digest, the installed versions and a digest of every installed package."""
+    import hashlib
+    import json
+    import subprocess
+    from importlib import metadata
+
+    with open(os.path.join(run_dir, "provenance.json")) as f:
+        records = json.load(f)
+    assert [r["resumed_at_frame"] for r in records] == [None, resumed_at]
+    head = subprocess.run(["git", "-C", ROOT, "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    with open(os.path.join(ROOT, script), "rb") as f:
+        digest = hashlib.sha256(f.read()).hexdigest()
+    for record in records:
+        assert record["commit"] == (head or None) and isinstance(record["dirty"], bool) == bool(head)
+        assert record["script"] == script and record["script_sha256"] == digest
+        assert record["torch"] == metadata.version("torch") and record["numpy"] == metadata.version("numpy")
+        assert record["mujoco"] == metadata.version("mujoco") and record["dm_control"] == metadata.version("dm_control")
+        assert record["python"] == sys.version.split()[0] and record["threads"] >= 1 and record["cpu"]
+        assert len(record["packages_sha256"]) == 64
+    assert records[0]["packages_sha256"] == records[1]["packages_sha256"]  # the same venv

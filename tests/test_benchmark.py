@@ -151,6 +151,48 @@ def test_report_tables_curves_and_skips(tmp_path, capsys):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
 
+def write_provenance(folder, **fields):
+    record = {"commit": "c1", "script": "erltd_drq_pixels.py", "script_sha256": "a" * 64, "packages_sha256": "p" * 64,
+              "resumed_at_frame": None, **fields}
+    with open(os.path.join(folder, "provenance.json"), "w") as f:
+        json.dump([record], f)
+
+
+def test_report_warns_once_per_kind_when_a_tables_runs_mix_provenance(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    for seed in (1, 2, 3):
+        write_run(runs, "cartpole-swingup", "sac", seed, [(0, 1.0), (1000, 2.0)])
+        write_run(runs, "cartpole-swingup", "erltd", seed, [(0, 1.0), (1000, 2.0)])
+    for seed in (1, 2, 3):  # the same script digest and packages everywhere, though a results commit between
+        write_provenance(runs / f"cartpole-swingup__sac__{seed}__123", commit=f"c{seed}")
+    assert report.main([str(runs), "--frames", "1000", "--reps", "10"]) == 0
+    lines = [l for l in capsys.readouterr().out.splitlines() if l.startswith("mixed provenance")]
+    assert lines == ["mixed provenance: no provenance.json for cartpole-swingup erltd seed 1, cartpole-swingup erltd "
+                     "seed 2, cartpole-swingup erltd seed 3"]  # and none for the commits: the script is the same
+    for seed in (1, 2, 3):
+        write_provenance(runs / f"cartpole-swingup__erltd__{seed}__123",
+                         **({"script_sha256": "b" * 64, "packages_sha256": "q" * 64} if seed == 3 else {}))
+    # a reference job: its record two levels up (<job>/runs/<run>), its code's commit and changes as the algorithm
+    job = tmp_path / "job"
+    write_run(job / "runs", "cartpole-swingup", "drq-authors", 1, [(0, 1.0), (1000, 2.0)])
+    write_run(tmp_path / "job2" / "runs", "cartpole-swingup", "drq-authors", 2, [(0, 1.0), (1000, 2.0)])
+    for folder, diff in ((job, None), (tmp_path / "job2", "d" * 64)):
+        write_provenance(folder, script=None, script_sha256=None, code_dir="/src/drq", code_commit="dd040f1",
+                         code_diff_sha256=diff)
+    assert report.main([str(tmp_path), "--frames", "1000", "--reps", "10"]) == 0
+    lines = [l for l in capsys.readouterr().out.splitlines() if l.startswith("mixed provenance")]
+    assert lines == [
+        "mixed provenance: drq-authors (/src/drq) runs mix versions of the algorithm: dd040f1: cartpole-swingup "
+        "drq-authors seed 1; dd040f1+dddddddd: cartpole-swingup drq-authors seed 2",
+        "mixed provenance: erltd_drq_pixels.py runs mix versions of the algorithm: aaaaaaaaaaaa: cartpole-swingup "
+        "erltd seed 1, cartpole-swingup erltd seed 2, cartpole-swingup sac seed 1, cartpole-swingup sac seed 2, "
+        "cartpole-swingup sac seed 3; bbbbbbbbbbbb: cartpole-swingup erltd seed 3",
+        "mixed provenance: erltd_drq_pixels.py runs mix installed packages (pip freeze): pppppppppppp: "
+        "cartpole-swingup erltd seed 1, cartpole-swingup erltd seed 2, cartpole-swingup sac seed 1, cartpole-swingup "
+        "sac seed 2, cartpole-swingup sac seed 3; qqqqqqqqqqqq: cartpole-swingup erltd seed 3"]
+    assert "\n".join(lines) in (tmp_path / "table.md").read_text()
+
+
 def test_report_without_runs_fails_clearly(tmp_path, capsys):
     assert report.main([str(tmp_path)]) == 1
     assert "no usable runs" in capsys.readouterr().err

@@ -144,7 +144,7 @@ STAND_IN = {
                     mean = torch.tanh(self.actor(self.features(obs[None])))[0]
                 return (mean + 0.1 * torch.randn_like(mean)).clamp(-1, 1).numpy()
             def update(self, buffer, logger, step):
-                idx = np.random.randint(0, buffer.idx, size=self.batch_size)
+                idx = np.random.randint(0, buffer.capacity if buffer.full else buffer.idx, size=self.batch_size)
                 x = self.features(buffer.obses[idx])
                 a = torch.as_tensor(buffer.actions[idx])
                 loss = (self.critic(torch.cat([x, a], 1)) - torch.as_tensor(buffer.rewards[idx])).pow(2).mean()
@@ -350,13 +350,12 @@ def test_a_killed_run_resumes_bitwise_and_a_finished_one_extends(stand_in_checko
 def test_a_signal_checkpoints_at_the_next_episode_start_and_exits(stand_in_checkout, tmp_path):
     job = compat(stand_in_checkout, tmp_path, "--total-timesteps", "100000", "--checkpoint-freq", "0",
                  background=True)
-    for line in job.stdout:
-        if "eval/return" in line or line.startswith("workspace"):
-            break
+    while not glob.glob(str(tmp_path / "runs" / "*" / "events.*")) and job.poll() is None:
+        time.sleep(0.05)  # the TensorBoard run opens just before their run() starts
     time.sleep(1.0)
     job.send_signal(signal.SIGTERM)
     out, _ = job.communicate(timeout=120)
-    assert job.returncode == 128 + signal.SIGTERM and "checkpoint at frame" in out
+    assert job.returncode == 128 + signal.SIGTERM and "checkpoint at frame" in out, out
     assert (tmp_path / "drq_workspace" / "checkpoint.pt").exists()
 
 

@@ -16,7 +16,8 @@ import torch.nn.functional as F
 
 pytest.importorskip("dm_control")
 import erltd_drq_pixels as pixels  # noqa: E402
-from conftest import ROOT, assert_one_line_error, assert_resumed_frames_per_second_are_its_own  # noqa: E402
+from conftest import (ROOT, assert_one_line_error, assert_provenance_of_a_resumed_run,  # noqa: E402
+                      assert_resumed_frames_per_second_are_its_own)
 
 
 def test_random_shift_moves_each_sample_by_whole_pixels_within_4_and_differently():
@@ -372,6 +373,7 @@ def test_a_pixel_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_
     for part in ("rl_actor", "critic", "population"):
         assert all(torch.equal(mine[part][k], theirs[part][k]) for k in theirs[part]), part
     assert_resumed_frames_per_second_are_its_own(os.path.dirname(found[0]), resumed_at)
+    assert_provenance_of_a_resumed_run(os.path.dirname(found[0]), "erltd_drq_pixels.py", resumed_at)
 
 
 def test_sigterm_checkpoints_a_pixel_run_in_one_line(tmp_path):
