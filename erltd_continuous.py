@@ -853,6 +853,31 @@ def main(args: Args) -> dict:
 
 # ---------------------------------------------------------------- run machinery
 
+# Every numeric flag's legal range: (least, greatest, whether the least itself is excluded); NaN lies in none.
+NUMERIC_RANGES = {
+    **dict.fromkeys(("total_timesteps", "buffer_size", "batch_size", "num_q", "critic_hidden", "critic_layers",
+                     "actor_hidden", "episodes_per_member", "distill_batch_size", "eval_episodes", "policy_frequency",
+                     "tournament_size", "redq_subset", "num_elites"), (1, math.inf, False)),
+    **dict.fromkeys(("pop_size", "distill_steps", "eval_freq", "bias_eval_freq", "threads", "print_freq",
+                     "checkpoint_freq"), (0, math.inf, False)),
+    "sigma_history_len": (2, math.inf, False), "seed": (0, 2 ** 31 - 1, False),
+    **dict.fromkeys(("policy_lr", "q_lr", "alpha_lr", "distill_lr", "alpha_init"), (0.0, math.inf, True)),
+    **dict.fromkeys(("max_grad_norm", "mutation_scale", "truncation_threshold", "penalty_exponent_hi",
+                     "penalty_exponent_lo"), (0.0, math.inf, False)),
+    **dict.fromkeys(("gamma", "q_fitness_prob", "teacher_elite_prob"), (0.0, 1.0, False)), "tau": (0.0, 1.0, True),
+    "target_frequency": (0, math.inf, False), "learning_starts": (0, math.inf, False),  # this script's own
+}
+
+
+def legal_range(name: str) -> str:
+    least, greatest, least_excluded = NUMERIC_RANGES[name]
+    if greatest == math.inf:
+        return (f"a finite number > {least}" if least_excluded else f"at least {least}" if isinstance(least, int)
+                else f"a finite number >= {least}")
+    kind = "a probability " if name.endswith("_prob") else ""
+    return f"{kind}in {'(' if least_excluded else '['}{least}, {greatest}]"
+
+
 def validate_args(args: Args) -> None:
     """Impossible settings end the run with one line that says what to do."""
     if args.track:
@@ -860,21 +885,10 @@ def validate_args(args: Args) -> None:
             import wandb  # noqa: F401
         except ImportError:
             fail("--track needs wandb: pip install wandb (or drop --track)")
-    sizes = dict(total_timesteps=1, buffer_size=1, batch_size=1, num_q=1, critic_hidden=1, critic_layers=1,
-                 actor_hidden=1, sigma_history_len=2, episodes_per_member=1, distill_batch_size=1, eval_episodes=1,
-                 policy_frequency=1, target_frequency=0, tournament_size=1, redq_subset=1, num_elites=1,
-                 learning_starts=0, pop_size=0, distill_steps=0, eval_freq=0, bias_eval_freq=0, threads=0, print_freq=0,
-                 checkpoint_freq=0)
-    for name, least in sizes.items():
-        if getattr(args, name) < least:
-            fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; it must be at least {least}")
-    for name in ("q_fitness_prob", "teacher_elite_prob"):
-        if not 0.0 <= getattr(args, name) <= 1.0:
-            fail(f"--{name.replace('_', '-')} is {getattr(args, name)}; a probability lies in [0, 1]")
-    if not (0.0 < args.tau <= 1.0 and 0.0 <= args.gamma <= 1.0):
-        fail(f"--tau {args.tau} must lie in (0, 1] and --gamma {args.gamma} in [0, 1]")
-    if args.max_grad_norm < 0:
-        fail(f"--max-grad-norm is {args.max_grad_norm}; use a positive norm, or 0 for no clipping")
+    for name, (least, greatest, least_excluded) in NUMERIC_RANGES.items():
+        value = getattr(args, name)
+        if not (math.isfinite(value) and (value > least if least_excluded else value >= least) and value <= greatest):
+            fail(f"--{name.replace('_', '-')} is {value}; it must be {legal_range(name)}")
     if args.actor_q == "min" and args.num_q < 2:
         fail("--actor-q min needs an ensemble: use --num-q 2 or more")
     if args.num_q < 2 and args.backup != "mean":

@@ -1040,8 +1040,8 @@ def test_a_checkpoint_written_under_the_old_flag_names_resumes_under_the_new(scr
     (dict(sigma_history_len=1), "--sigma-history-len is 1"),
     (dict(q_fitness_prob=1.5), "a probability"),
     (dict(teacher_elite_prob=-0.1), "a probability"),
-    (dict(gamma=1.5), "--gamma 1.5"),
-    (dict(tau=0.0), "--tau 0.0"),
+    (dict(gamma=1.5), "--gamma is 1.5; it must be in [0.0, 1.0]"),
+    (dict(tau=0.0), "--tau is 0.0; it must be in (0.0, 1.0]"),
     (dict(max_grad_norm=-1.0), "--max-grad-norm is -1.0"),
     (dict(actor_q="min", num_q=1, backup="mean"), "--actor-q min needs an ensemble"),
     (dict(backup="redq", num_q=3, redq_subset=4), "--redq-subset 4 of --num-q 3"),
@@ -1062,7 +1062,7 @@ def test_every_shared_argument_check_holds_in_both_scripts(script, overrides, me
     (["--pop-size", "-1"], "--pop-size is -1"),
     (["--q-fitness-prob", "1.5"], "a probability"),
     (["--evaluate-checkpoint", "missing.pt"], "no such file"),
-    (["--gamma", "1.5"], "--gamma 1.5"),
+    (["--gamma", "1.5"], "--gamma is 1.5"),
 ])
 def test_bad_input_exits_with_one_line(flags, message):
     assert_one_line_error("erltd_continuous.py", flags, message)
@@ -1256,3 +1256,58 @@ def test_resume_refuses_a_changed_flag_in_one_line(tmp_path):
                        log_dir=str(tmp_path)))
     run_dir = glob.glob(str(tmp_path / "*"))[0]
     assert_one_line_error("erltd_continuous.py", ["--resume", run_dir, "--seed", "7"], "--seed 7 differs from the run's 1")
+
+
+def numeric_flags(script):
+    return [f.name for f in dataclasses.fields(script.Args) if f.type in ("int", "float", int, float)]
+
+
+def out_of_range(script, name):
+    """Values of `name` outside its legal range: below the least (the least itself where it is excluded), above the
+    greatest where there is one, NaN and infinities for floats."""
+    least, greatest, least_excluded = script.NUMERIC_RANGES[name]
+    floats = isinstance(least, float)
+    values = [least if least_excluded else least - (0.5 if floats else 1)]
+    if greatest != math.inf:
+        values.append(greatest + (0.5 if floats else 1))
+    return values + ([math.nan, math.inf, -math.inf] if floats else [])
+
+
+BAD_NUMBERS = [(script, name, value) for script in (erl, pixels) for name in numeric_flags(script)
+               for value in out_of_range(script, name)]
+
+
+@pytest.mark.parametrize("script, name, value", BAD_NUMBERS,
+                         ids=[f"{s.__name__.split('_')[-1]}-{n}-{v}" for s, n, v in BAD_NUMBERS])
+def test_every_numeric_flag_outside_its_range_is_one_line(script, name, value):
+    with pytest.raises(SystemExit) as stop:
+        script.validate_args(script.Args(**{name: value}))
+    message = str(stop.value.code)
+    assert f"--{name.replace('_', '-')} is {value}; it must be " in message and "\n" not in message
+
+
+@pytest.mark.parametrize("script", [erl, pixels], ids=["state", "pixels"])
+def test_every_numeric_flag_has_a_range_and_its_least_legal_value_passes(script):
+    assert set(numeric_flags(script)) == set(script.NUMERIC_RANGES)  # a new number flag needs its range
+    for name in numeric_flags(script):
+        least, greatest, least_excluded = script.NUMERIC_RANGES[name]
+        for value in ([least * 1.001 + 1e-9] if least_excluded else [least]) + ([greatest] if greatest < 1e9 else []):
+            try:
+                script.validate_args(script.Args(**{name: value}))
+            except SystemExit as stop:  # a rule between flags may still refuse it, never this flag's range
+                assert f"--{name.replace('_', '-')} is" not in str(stop.code), (name, value)
+
+
+def test_the_twins_share_their_numeric_ranges():
+    own = {"learning_starts", "target_frequency", "frame_stack", "feature_dim", "num_augmentations", "action_repeat",
+           "image_size"}  # the state script's and the pixel script's own flags; learning_starts' -1 is pixels' auto
+    shared = set(erl.NUMERIC_RANGES) & set(pixels.NUMERIC_RANGES) - own
+    assert shared and all(erl.NUMERIC_RANGES[n] == pixels.NUMERIC_RANGES[n] for n in shared)
+
+
+@pytest.mark.parametrize("script_name", ["erltd_continuous.py", "erltd_drq_pixels.py"])
+@pytest.mark.parametrize("flags, message", [(["--q-lr", "nan"], "--q-lr is nan"),
+                                            (["--policy-lr", "-1"], "--policy-lr is -1.0"),
+                                            (["--alpha-init", "-1"], "--alpha-init is -1.0")])
+def test_bad_numbers_on_the_command_line_are_one_line(script_name, flags, message):
+    assert_one_line_error(script_name, flags, message, MUJOCO_GL="egl")
