@@ -1311,3 +1311,41 @@ def test_the_twins_share_their_numeric_ranges():
                                             (["--alpha-init", "-1"], "--alpha-init is -1.0")])
 def test_bad_numbers_on_the_command_line_are_one_line(script_name, flags, message):
     assert_one_line_error(script_name, flags, message, MUJOCO_GL="egl")
+
+
+@BOTH
+def test_the_updates_that_pay_for_the_population_use_the_dynamic_batch(script, monkeypatch, tmp_path):
+    """Step (f): every update paid for the population's frames samples int(batch_size*|D|/capacity) + 32 transitions
+    of the buffer as it is after the RL actor's episode, and every update inside the episode `batch_size`."""
+    paid, every_update = [], []
+    original_pay = script.pay_owed_updates
+
+    def recording_pay(learner, state, stop):
+        expected = script.dynamic_batch_size(learner.buffer.size, learner.buffer.capacity, learner.args.batch_size)
+        update = learner.update
+        learner.update = lambda batch_size, **kw: (paid.append((batch_size, expected)), update(batch_size, **kw))
+        try:
+            original_pay(learner, state, stop)
+        finally:
+            learner.update = update
+
+    original_update = (script.EnsembleSAC if script is erl else script.EnsembleDrQ).update
+
+    def recording_update(self, batch_size, *a, **kw):
+        every_update.append(batch_size)
+        return original_update(self, batch_size, *a, **kw)
+
+    monkeypatch.setattr(script, "pay_owed_updates", recording_pay)
+    monkeypatch.setattr(script.EnsembleSAC if script is erl else script.EnsembleDrQ, "update", recording_update)
+    if script is erl:
+        args = tiny_args(log_dir=str(tmp_path))
+    else:
+        from test_erltd_drq_pixels import tiny_args as tiny_pixel_args
+        args = tiny_pixel_args(log_dir=str(tmp_path))
+    summary = script.main(args)
+    # one paid update per population agent step (the pixel script's frames are agent steps x action repeat)
+    assert summary["population_frames"] > 0 and len(paid) == summary["population_frames"] // summary.get(
+        "action_repeat", 1)
+    assert all(batch == expected for batch, expected in paid) and any(b != args.batch_size for b, _ in paid)
+    assert len(every_update) == summary["updates"]  # the rest, inside the RL actor's episodes: `batch_size`
+    assert every_update.count(args.batch_size) == summary["updates"] - len(paid)

@@ -146,9 +146,10 @@ def test_a_task_without_a_time_limit_is_cut_at_1000_physics_steps(monkeypatch):
 
 
 def test_buffer_of_100k_transitions_of_84x84_rgb_stays_under_2_5_gb():
-    buffer = pixels.FrameStackReplayBuffer(1, (3, 84, 84), 3, 1, 15, torch.device("cpu"), 125, writers=5)
-    frame_capacity = 100_000 + 100_000 // 125 + (buffer.frame_capacity - 1)  # the formula's extra frames at 5 writers
-    assert frame_capacity * 3 * 84 * 84 + 100_000 * (2 * 3 * 8 + 15 * 4 + 8 + 16) < 2.5e9
+    # the real buffer, its tensors on the meta device (sizes without memory), counted by the script's own buffer_bytes
+    buffer = pixels.FrameStackReplayBuffer(100_000, (3, 84, 84), 3, 1, 15, torch.device("meta"), 125, writers=5)
+    assert buffer.frames.shape[0] >= 100_000 + 100_000 // 125  # a frame per transition, one more per episode start
+    assert 2.0e9 < pixels.buffer_bytes(buffer) < 2.5e9
 
 
 def test_action_repeat_sums_rewards_and_renders_once_per_agent_step():
