@@ -15,7 +15,6 @@ import hashlib
 import json
 import math
 import os
-import pickle
 import platform
 import random
 import re
@@ -1016,34 +1015,6 @@ def validate_args(args: Args) -> None:
              f"{args.mutation}: use --pop-size {args.num_elites + 1} or more, or --pop-size 0 for plain DrQ")
 
 
-# Flags renamed so that a name says one thing (alpha is the temperature alone; "var" was a backup, a spread and a
-# threshold): an old spelling is a one-line error that names the new one; old checkpoints resume under the new names.
-RENAMED_FLAGS = {"--alpha-hi": "--penalty-exponent-hi", "--alpha-lo": "--penalty-exponent-lo",
-                 "--var-threshold": "--truncation-threshold", "--var-history": "--sigma-history-len"}
-RENAMED_VALUES = {("--backup", "var"): "nt", ("--spread", "var"): "variance"}
-
-
-def refuse_renamed_flags(argv: list) -> list:
-    for i, arg in enumerate(argv):
-        flag, _, value = arg.partition("=")
-        if flag in RENAMED_FLAGS:
-            fail(f"{flag} is now {RENAMED_FLAGS[flag]}")
-        value = value or (argv[i + 1] if i + 1 < len(argv) else "")
-        if (flag, value) in RENAMED_VALUES:
-            fail(f"{flag} {value} is now {flag} {RENAMED_VALUES[flag, value]}")
-    return argv
-
-
-def renamed_args(saved: dict) -> dict:
-    """A checkpoint's arguments under today's names."""
-    fields = {old[2:].replace("-", "_"): new[2:].replace("-", "_") for old, new in RENAMED_FLAGS.items()}
-    out = {fields.get(k, k): v for k, v in saved.items()}
-    for (flag, old), new in RENAMED_VALUES.items():
-        if out.get(flag[2:]) == old:
-            out[flag[2:]] = new
-    return out
-
-
 def fail(message: str) -> None:
     sys.exit(f"{os.path.basename(sys.argv[0]) or 'erltd'}: error: {message}")
 
@@ -1206,23 +1177,13 @@ RESUME_SAFE_FLAGS = ("total_timesteps", "threads", "print_freq", "checkpoint_fre
 
 def read_checkpoint(path: str, flag: str) -> dict:
     """torch.load with weights_only=True (a pickle that would run code is refused); every failure is one line."""
-    if os.path.isdir(path):
-        fail(f"{flag} {path} is a directory; give a checkpoint file" + (" or a run folder holding checkpoint.pt"
-                                                                         if flag == "--resume" else ""))
-    if not os.path.exists(path):
+    if not os.path.isfile(path):
         fail(f"{flag} {path}: no such file (--save-model writes erltd.pt, --checkpoint-freq checkpoint.pt)")
-    if os.path.getsize(path) == 0:
-        fail(f"{flag} {path} is empty (0 bytes): not a checkpoint")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as error:
-        if "GLOBAL" in str(error):  # a class or function to call: what an attack or a foreign pickle holds
-            fail(f"{flag} {path} holds Python objects that would run code when loaded: refused (weights_only=True)")
-        fail(f"{flag} {path} is not a readable torch checkpoint (UnpicklingError): truncated, corrupt or another "
-             f"kind of file")
-    except Exception as error:  # zip or pickle errors of a truncated or foreign file
-        fail(f"{flag} {path} is not a readable torch checkpoint ({type(error).__name__}): truncated, corrupt or "
-             f"another kind of file")
+    except Exception as error:  # truncated, corrupt, another kind of file, or Python objects that would run code
+        fail(f"{flag} {path} is not a readable checkpoint ({type(error).__name__}): truncated, corrupt, another kind "
+             f"of file, or a pickle that would run code when loaded (refused)")
     script = ckpt.get("script") if isinstance(ckpt, dict) else None
     if script != SCRIPT:
         fail(f"{flag} {path} is a checkpoint of {script}: use that script" if isinstance(script, str) else
@@ -1323,8 +1284,7 @@ def set_random_states(states: dict, rng: np.random.Generator, bias_generator: to
     random.setstate(states["python"])
     np.random.set_state(as_arrays(states["numpy"]))
     rng.bit_generator.state = states["rng"]
-    if "bias" in states:  # checkpoints written before the pixel script had the Q-bias diagnostic lack it
-        bias_generator.set_state(states["bias"])
+    bias_generator.set_state(states["bias"])
     torch.set_rng_state(states["torch"])
     if states["cuda"] and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(states["cuda"])
@@ -1337,9 +1297,10 @@ def resumed_args(given: Args) -> tuple:
     other flag given with a value that differs from the run's is an error. Returns (args, checkpoint, its path)."""
     path = os.path.join(given.resume, "checkpoint.pt") if os.path.isdir(given.resume) else given.resume
     ckpt = read_checkpoint(path, "--resume")
-    if "loop" not in ckpt and "counters" not in ckpt:
+    if "loop" not in ckpt:
         fail(f"--resume {path} is a --save-model file (weights only); resume from a run's checkpoint.pt")
-    defaults, saved = asdict(Args()), {**asdict(Args()), **renamed_args(ckpt["args"])}
+    defaults = asdict(Args())
+    saved = {**defaults, **ckpt["args"]}
     for name, value in asdict(given).items():
         if name not in RESUME_SAFE_FLAGS + ("resume", "exp_name") and value != defaults[name] and value != saved[name]:
             fail(f"--resume: --{name.replace('_', '-')} {value} differs from the run's {saved[name]}; when resuming "
@@ -1626,10 +1587,6 @@ def progress_line(frames: int, total: int, last_eval: float, learning_mark, boun
     return f"frames {frames}/{total} | {rate} | last eval {last_eval:.1f} | ETA {eta}"
 
 
-LEGACY_COUNTERS = {"global_step": "frames", "pop_frames_total": "population_frames",
-                   "checkpoint_step": "checkpoint_frame"}  # the loop's names in checkpoints written before LoopState
-
-
 class RunMachinery:
     """Everything around the algorithm's loop: TensorBoard and wandb, the evaluation, Q-bias and progress schedules,
     the NaN guard, signals, checkpoints and --resume, and the final summary."""
@@ -1679,8 +1636,7 @@ class RunMachinery:
             self.population.load_state_dict(ckpt["population"])
             load_distill_optimizer_state(self.distill_optimizer, ckpt["distill_optimizer"])
         set_random_states(ckpt["random_states"], self.rng, self.bias_generator, self.all_envs)
-        loop = ckpt.get("loop") or {LEGACY_COUNTERS.get(k, k): v for k, v in ckpt["counters"].items()}
-        for name, value in loop.items():
+        for name, value in ckpt["loop"].items():
             setattr(self.state, name, value)
 
     def save(self) -> None:
@@ -1801,4 +1757,4 @@ class RunMachinery:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args, args=refuse_renamed_flags(sys.argv[1:])))
+    main(tyro.cli(Args))

@@ -401,7 +401,7 @@ def test_every_named_variant_is_a_valid_command_line_of_its_scripts():
     pixel_flags = {"--" + f.name.replace("_", "-") for f in dataclasses.fields(erltd_drq_pixels.Args)}
     checked_pixels = 0  # the pixel script lacks the state-only flags (--noise-per, ...): not every variant runs there
     for flags in run.VARIANTS.values():
-        args = tyro.cli(erltd_continuous.Args, args=erltd_continuous.refuse_renamed_flags(list(flags)))
+        args = tyro.cli(erltd_continuous.Args, args=list(flags))
         erltd_continuous.validate_args(args)
         if all(f in pixel_flags | {"--no-" + f[2:] for f in pixel_flags} for f in flags if f.startswith("--")):
             erltd_drq_pixels.validate_args(tyro.cli(erltd_drq_pixels.Args, args=list(flags)))

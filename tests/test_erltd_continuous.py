@@ -954,23 +954,6 @@ def test_a_tiny_run_prints_the_learning_rate_once_a_learning_generation_has_ende
     assert "random phase" in lines[0] and "frames/s" in lines[-1]
 
 
-def test_a_checkpoint_written_before_the_loop_state_dataclass_resumes_the_same(tmp_path):
-    erl.main(tiny_args(total_timesteps=900, checkpoint_freq=900, eval_freq=300, bias_eval_freq=0,
-                       log_dir=str(tmp_path)))
-    path = glob.glob(str(tmp_path / "*" / "checkpoint.pt"))[0]
-    ckpt = torch.load(path, weights_only=True)
-    old = {name: ckpt["loop"][erl.LEGACY_COUNTERS.get(name, name)] for name in (
-        "global_step", "rl_frames", "pop_frames_total", "generation", "elite", "owed_updates", "owed_batch",
-        "next_eval", "next_bias", "next_print", "next_checkpoint", "checkpoint_step", "eval_history", "last_eval")}
-    legacy = {k: v for k, v in ckpt.items() if k != "loop"} | {"counters": old}
-    legacy_path = str(tmp_path / "legacy.pt")
-    torch.save(legacy, legacy_path)
-    extend = dict(total_timesteps=1300, threads=1, print_freq=0)
-    new = erl.main(erl.Args(resume=path, **extend))
-    again = erl.main(erl.Args(resume=legacy_path, **extend))
-    assert again["eval_history"] == new["eval_history"] and again["frames"] == new["frames"] == 1300
-
-
 def test_runs_started_in_the_same_second_get_their_own_folders(tmp_path):
     names = [erl.unique_run_name(str(tmp_path), "Hopper-v4__x__1__1700000000") for _ in range(3)]
     assert len(set(names)) == 3 and all((tmp_path / n).is_dir() for n in names)
@@ -996,40 +979,6 @@ def test_same_seed_same_learning_curve():
     assert runs[0]["eval_history"] == runs[1]["eval_history"]
     other = erl.main(tiny_args(total_timesteps=900, bias_eval_freq=0, eval_freq=300, seed=4))
     assert other["eval_history"] != runs[0]["eval_history"]
-
-
-@pytest.mark.parametrize("flags, message", [
-    (["--alpha-hi", "0.5"], "--alpha-hi is now --penalty-exponent-hi"),
-    (["--alpha-lo=0.7"], "--alpha-lo is now --penalty-exponent-lo"),
-    (["--var-threshold", "0.3"], "--var-threshold is now --truncation-threshold"),
-    (["--var-history", "10"], "--var-history is now --sigma-history-len"),
-    (["--num-q", "3", "--backup", "var"], "--backup var is now --backup nt"),
-    (["--spread=var"], "--spread var is now --spread variance"),
-])
-@BOTH
-def test_an_old_flag_name_is_one_line_that_names_the_new_one(script, flags, message):
-    with pytest.raises(SystemExit) as stop:
-        script.refuse_renamed_flags(flags)
-    assert str(stop.value.code).endswith(message)
-    assert script.refuse_renamed_flags(["--backup", "nt", "--spread", "std"]) == ["--backup", "nt", "--spread", "std"]
-
-
-def test_the_removed_compile_bucket_is_one_line_and_a_checkpoint_that_has_it_resumes_without_it():
-    with pytest.raises(SystemExit) as stop:
-        erl.refuse_renamed_flags(["--compile", "--compile-bucket=8"])
-    assert str(stop.value.code).endswith("--compile-bucket is gone: --compile pads no batch any more: one graph serves "
-                                         "every batch size; drop it")
-    assert erl.renamed_args({"compile": True, "compile_bucket": 32}) == {"compile": True}
-
-
-@BOTH
-def test_a_checkpoint_written_under_the_old_flag_names_resumes_under_the_new(script):
-    old = {"alpha_hi": 0.5, "alpha_lo": 0.8, "var_threshold": 0.3, "var_history": 10, "backup": "var",
-           "spread": "var", "num_q": 3}
-    assert script.renamed_args(old) == {"penalty_exponent_hi": 0.5, "penalty_exponent_lo": 0.8,
-                                        "truncation_threshold": 0.3, "sigma_history_len": 10, "backup": "nt",
-                                        "spread": "variance", "num_q": 3}
-    script.Args(**{**dataclasses.asdict(script.Args()), **script.renamed_args(old)})  # every name is a field
 
 
 @pytest.mark.parametrize("overrides, message", [
@@ -1069,8 +1018,10 @@ def test_bad_input_exits_with_one_line(flags, message):
 
 
 @pytest.mark.parametrize("script_name", ["erltd_continuous.py", "erltd_drq_pixels.py"])
-def test_an_old_flag_name_on_the_command_line_is_one_line(script_name):
-    assert_one_line_error(script_name, ["--backup", "var"], "--backup var is now --backup nt", MUJOCO_GL="egl")
+def test_a_flag_that_does_not_exist_is_tyros_own_error(script_name):
+    result = subprocess.run([sys.executable, "-W", "ignore", os.path.join(ROOT, script_name), "--alpha-hi", "0.5"],
+                            capture_output=True, text=True, timeout=120, cwd=ROOT, env=dict(os.environ, MUJOCO_GL="egl"))
+    assert result.returncode != 0 and "Traceback" not in result.stderr and "--alpha-hi" in result.stderr
 
 
 def test_capture_video_writes_evaluation_videos(tmp_path, monkeypatch):
@@ -1217,10 +1168,10 @@ class RunsCode:
 
 
 CHECKPOINT_ERRORS = [
-    ("missing", "no such file"), ("directory", "is a directory"), ("empty", "is empty"),
-    ("truncated", "not a readable torch checkpoint"), ("garbage", "not a readable torch checkpoint"),
+    ("missing", "no such file"), ("directory", "no such file"), ("empty", "is not a readable checkpoint"),
+    ("truncated", "is not a readable checkpoint"), ("garbage", "is not a readable checkpoint"),
     ("foreign", "is not a checkpoint of erltd_continuous.py"), ("pixels", "is a checkpoint of erltd_drq_pixels.py"),
-    ("code", "would run code when loaded: refused"),
+    ("code", "is not a readable checkpoint (UnpicklingError)"),
 ]
 
 
@@ -1245,8 +1196,6 @@ def test_checkpoint_errors_are_one_line(tmp_path, flag, kind, message):
         torch.save({"script": "erltd_drq_pixels.py", "weights": torch.randn(3)}, path)
     elif kind == "code":
         torch.save({"script": erl.SCRIPT, "payload": RunsCode()}, path)
-    if flag == "--resume" and kind == "directory":
-        message = "no such file"  # a run folder without checkpoint.pt
     assert_one_line_error("erltd_continuous.py", [flag, str(path)], message)
     assert not os.path.exists(os.path.join(ROOT, "runs", "PWNED"))
 

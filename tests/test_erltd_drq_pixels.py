@@ -402,7 +402,8 @@ def test_non_finite_pixel_losses_stop_the_run_in_one_line(tmp_path):
     assert "losses/" in lines[0] and "by frame" in lines[0] and "summary " not in out
 
 
-@pytest.mark.parametrize("kind, message", [("empty", "is empty"), ("garbage", "not a readable torch checkpoint"),
+@pytest.mark.parametrize("kind, message", [("empty", "is not a readable checkpoint"),
+                                           ("garbage", "is not a readable checkpoint"),
                                            ("state", "is a checkpoint of erltd_continuous.py"),
                                            ("foreign", "is not a checkpoint of erltd_drq_pixels.py")])
 def test_pixel_checkpoint_errors_are_one_line(tmp_path, kind, message):
