@@ -7,15 +7,12 @@ from __future__ import annotations  # lazy: the choices of --backup and --mutati
 
 import ctypes
 import glob
-import hashlib
 import json
 import math
 import os
-import platform
 import random
 import re
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -417,7 +414,7 @@ class EnsembleSAC:
         self.online = list(self.actor.parameters()) + list(self.critic.parameters())
         self.targets = list(self.actor_target.parameters()) + list(self.critic_target.parameters())
         self.num_updates = 0
-        self.stats: dict = {}  # every update's statistics since the last pop_stats, on the device
+        self.stats: dict = {}  # every update's statistics since the last take_update_stats, on the device
         self.act_dim = act_dim
 
     def target_values(self, next_obs, noise=None):
@@ -559,7 +556,7 @@ def refill_population(population: Actor, rl_actor: Actor, elites, replaced, opti
 
 
 def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor: Actor, buffer: ReplayBuffer,
-            optimizer: PerMemberAdam, steps: int, batch_size: int, noise: str = "independent",
+            optimizer: PerMemberAdam, steps: int, batch_size: int, noise_sharing: str = "independent",
             noise_per: str = "sample"):
     """Distillation (paper, "Distillation Mutation"): `steps` Adam steps of every student on 0.5 * mean((a_student -
     a_teacher)^2) over replay states, then one more batch whose gradient g stays in .grad to steer the mutation.
@@ -573,7 +570,7 @@ def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor:
         states = buffer.sample(n * batch_size)[0].view(n, batch_size, obs_dim)
         act_dim = rl_actor.action_scale.shape[0]
         teacher_noise = action_noise(n, batch_size, act_dim, noise_per, buffer.device)
-        student_noise = teacher_noise if noise == "shared" else action_noise(n, batch_size, act_dim, noise_per,
+        student_noise = teacher_noise if noise_sharing == "shared" else action_noise(n, batch_size, act_dim, noise_per,
                                                                              buffer.device)
         with torch.no_grad():
             flat_states, flat_noise = states.view(1, -1, obs_dim), teacher_noise.view(1, n * batch_size, -1)
@@ -811,7 +808,8 @@ def main(args: Args) -> dict:
                              eval_envs, device)  # a --resume restores every piece of the training state here
 
     pay_owed_updates(sac, state, machinery.stop)  # a run resumed after a signal first pays what it still owed
-    while machinery.generation_boundary():  # log, checkpoint when due, stop on a signal; False at the budget's end
+    machinery.generation_boundary()  # log, checkpoint when due
+    while state.frames < args.total_timesteps and machinery.stop.signum is None:
         # ---- (a)-(d) one generation of the population, once the random phase is over
         gen = None
         if population is not None and state.frames >= args.learning_starts:
@@ -847,6 +845,9 @@ def main(args: Args) -> dict:
         state.owed_batch = dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch \
             else args.batch_size
         pay_owed_updates(sac, state, machinery.stop)
+        machinery.generation_boundary()  # between generations, no episode half played
+    if machinery.stop.signum is not None:  # SIGINT/SIGTERM: checkpoint, then exit with 128 + the signal
+        machinery.exit_on_signal()
     return machinery.finish()
 
 
@@ -1124,25 +1125,25 @@ def load_checkpoint(path, device="cpu", flag="checkpoint"):
                                 args["tanh_correction"]).to(device)
     rl_actor = new_actor(1)
     rl_actor.load_state_dict(ckpt["rl_actor"])
-    elite = None
+    elite_actor = None
     if ckpt["population"] is not None and ckpt["elite_index"] is not None:
         population = new_actor(args["pop_size"])
         population.load_state_dict(ckpt["population"])
-        elite = new_actor(1)
-        copy_member(elite, 0, population, ckpt["elite_index"])
+        elite_actor = new_actor(1)
+        copy_member(elite_actor, 0, population, ckpt["elite_index"])
     critic = EnsembleCritic(args["num_q"], ckpt["obs_dim"], ckpt["act_dim"], args["critic_hidden"],
                             args["critic_layers"], args["critic_norm"],
                             args["critic_activation"]).to(device)
     critic.load_state_dict(ckpt["critic"])
-    return rl_actor, elite, critic, args
+    return rl_actor, elite_actor, critic, args
 
 
 def evaluate_checkpoint(args: Args) -> dict:
-    rl_actor, elite, _, saved = load_checkpoint(args.evaluate_checkpoint, flag="--evaluate-checkpoint")
+    rl_actor, elite_actor, _, saved = load_checkpoint(args.evaluate_checkpoint, flag="--evaluate-checkpoint")
     envs = [make_env(saved["env_id"], args.seed + 10_000 + j) for j in range(args.eval_episodes)]  # its own env
     result = {"rl_return": evaluate(rl_actor, envs, "cpu")}
-    if elite is not None:
-        result["elite_return"] = evaluate(elite, envs, "cpu")
+    if elite_actor is not None:
+        result["elite_return"] = evaluate(elite_actor, envs, "cpu")
     print("evaluation " + json.dumps(strict_json(result)))
     return result
 
@@ -1177,7 +1178,7 @@ def q_bias(actor: Actor, critic: EnsembleCritic, env, gamma: float, device, gene
     return bias, bias / max(abs(float(np.mean(returns[:horizon]))), 1e-6)
 
 
-def pop_stats(sac: EnsembleSAC) -> dict:
+def take_update_stats(sac: EnsembleSAC) -> dict:
     """Means of the update statistics since the last call (logging's host syncs, one per statistic)."""
     out = {key: float(torch.stack(values).mean()) for key, values in sac.stats.items()}
     out["losses/alpha"] = float(sac.log_alpha.detach().exp())
@@ -1252,6 +1253,9 @@ def provenance(device) -> dict:
     """What made this run, so that it can be rerun with the same software: the project's commit and whether the
     checkout differed from it, this script's digest, the versions that decide the numbers, a digest of every
     installed package (`pip freeze`'s name==version lines, sorted), the CPU or GPU and the thread count."""
+    import hashlib
+    import platform
+    import subprocess
     from importlib import metadata
 
     here = os.path.dirname(os.path.abspath(__file__))
@@ -1378,7 +1382,7 @@ class RunMachinery:
             self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(
                 f"|{k}|{v}|" for k, v in vars(args).items()))
         self.start = (state.frames, time.time())  # frames/s of this process's frames (a resumed run's too)
-        self.learning_start = None  # (frames, seconds) at the first frame of the learning phase: learning_sps
+        self.learning_phase_start = None  # (frames, seconds) at the first frame of the learning phase: learning_sps
         self.learning_mark, self.boundary_mark = None, None  # generation boundaries of the learning phase: progress
         self.stop = StopRequest()
 
@@ -1409,7 +1413,7 @@ class RunMachinery:
     def finite(self, action: np.ndarray) -> np.ndarray:
         """Diverged weights: name the loss before the physics breaks on a non-finite action."""
         if not np.isfinite(action).all():
-            self.guard(pop_stats(self.sac))
+            self.guard(take_update_stats(self.sac))
         return action
 
     def log_generation(self, gen: Generation) -> None:
@@ -1419,12 +1423,12 @@ class RunMachinery:
         self.writer.add_scalar("charts/episodic_return", episode_return, self.state.frames)
         self.writer.add_scalar("charts/episodic_length", episode_length, self.state.frames)
 
-    def generation_boundary(self) -> bool:
-        """Between generations, no episode half played: log the updates, checkpoint when due, when asked to stop or
-        at the end (so that a larger --total-timesteps can extend the run), exit on a signal. False at the end."""
+    def generation_boundary(self) -> None:
+        """Between generations, no episode half played: log the updates, checkpoint when due and at the end (so that
+        a larger --total-timesteps can extend the run)."""
         args, state, sac, writer = self.args, self.state, self.sac, self.writer
         if sac.stats:
-            stats = pop_stats(sac)
+            stats = take_update_stats(sac)
             for key, value in stats.items():
                 writer.add_scalar(key, value, state.frames)
             if self.population is not None:  # the batch of the updates that paid for the population's frames
@@ -1437,25 +1441,28 @@ class RunMachinery:
         if self.learning_mark is None and state.frames >= args.learning_starts:
             self.learning_mark = self.boundary_mark
         at_end = state.frames >= args.total_timesteps and args.checkpoint_freq > 0
-        if self.stop.signum is not None or state.next_checkpoint <= state.frames or at_end:
+        if state.next_checkpoint <= state.frames or at_end:
             while state.next_checkpoint <= state.frames:
                 state.next_checkpoint += args.checkpoint_freq
             state.checkpoint_frame = state.frames
             self.save()
-        if self.stop.signum is not None:
-            print(f"interrupted at frame {state.frames}; resume with: python {SCRIPT} --resume {self.run.dir}",
-                  file=sys.stderr, flush=True)
-            writer.close()
-            finish_tracking(self.tracking, None)
-            self.stop.restore()
-            sys.exit(128 + self.stop.signum)
-        return state.frames < args.total_timesteps
+
+    def exit_on_signal(self) -> None:
+        """SIGINT/SIGTERM, seen at a generation boundary: checkpoint, say how to resume, exit with 128 + signal."""
+        self.state.checkpoint_frame = self.state.frames
+        self.save()
+        print(f"interrupted at frame {self.state.frames}; resume with: python {SCRIPT} --resume {self.run.dir}",
+              file=sys.stderr, flush=True)
+        self.writer.close()
+        finish_tracking(self.tracking, None)
+        self.stop.restore()
+        sys.exit(128 + self.stop.signum)
 
     def evaluate_and_report(self, final: bool = False) -> None:
         """Evaluation, Q bias and the progress line, whichever is due at this frame (all of them at the end)."""
         args, state, writer, sac, population = self.args, self.state, self.writer, self.sac, self.population
-        if self.learning_start is None and state.frames >= args.learning_starts:
-            self.learning_start = (state.frames, time.time())
+        if self.learning_phase_start is None and state.frames >= args.learning_starts:
+            self.learning_phase_start = (state.frames, time.time())
         if state.frames >= state.next_eval or (final and (not state.eval_history
                                                           or state.eval_history[-1]["frames"] != state.frames)):
             record = {"frames": state.frames, "rl_return": evaluate(sac.actor, self.eval_envs, self.device)}
@@ -1488,8 +1495,8 @@ class RunMachinery:
         state, args = self.state, self.args
         self.stop.restore()
         learning_sps = None
-        if self.learning_start is not None and state.frames > self.learning_start[0]:
-            learning_sps = (state.frames - self.learning_start[0]) / (time.time() - self.learning_start[1])
+        if self.learning_phase_start is not None and state.frames > self.learning_phase_start[0]:
+            learning_sps = (state.frames - self.learning_phase_start[0]) / (time.time() - self.learning_phase_start[1])
         self.evaluate_and_report(final=True)
         summary = {"frames": state.frames, "rl_frames": state.rl_frames, "population_frames": state.population_frames,
                    "generations": state.generation, "updates": self.sac.num_updates, "learning_sps": learning_sps,

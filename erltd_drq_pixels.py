@@ -11,15 +11,12 @@ from __future__ import annotations  # lazy: the choices of --backup and --mutati
 import collections
 import ctypes
 import glob
-import hashlib
 import json
 import math
 import os
-import platform
 import random
 import re
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -348,11 +345,11 @@ class FrameStackReplayBuffer:
     last L ensemble spreads sigma, zero at insertion (Alg. 1 l.10-11), advanced each time it is sampled."""
 
     def __init__(self, capacity: int, frame_shape, frame_stack: int, act_dim: int, history_len: int, device,
-                 episode_frames: int, writers: int = 1):
+                 episode_steps: int, writers: int = 1):
         self.capacity, self.history_len, self.device, self.stack = capacity, history_len, device, frame_stack
         # a live transition's frames are never overwritten: one frame per transition, one more per episode start,
         # and for each of the `writers` envs that add side by side a partial stack, an episode start and a margin
-        self.frame_capacity = capacity + capacity // max(episode_frames, 1) + writers * (2 * frame_stack + 2)
+        self.frame_capacity = capacity + capacity // max(episode_steps, 1) + writers * (2 * frame_stack + 2)
         # on the learner's device (2 GB at 100k transitions fits a GPU): a sampled batch never crosses the bus
         self.frames = torch.zeros(self.frame_capacity, *frame_shape, dtype=torch.uint8, device=device)
         self.obs_frames = torch.zeros(capacity, frame_stack, dtype=torch.long, device=device)
@@ -506,7 +503,7 @@ class EnsembleDrQ:
         self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=args.alpha_lr, **fused)
         self.online, self.targets = list(self.critic.parameters()), list(self.critic_target.parameters())
         self.num_updates = 0
-        self.stats: dict = {}  # every update's statistics since the last pop_stats, on the device
+        self.stats: dict = {}  # every update's statistics since the last take_update_stats, on the device
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """Conv features of the online encoder, detached: what every actor sees."""
@@ -657,7 +654,7 @@ def refill_population(population: Actor, rl_actor: Actor, elites, replaced, opti
 
 def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor: Actor,
             buffer: FrameStackReplayBuffer, optimizer: PerMemberAdam, steps: int, batch_size: int, encode,
-            noise: str = "independent"):
+            noise_sharing: str = "independent"):
     """Distillation (paper, "Distillation Mutation"): `steps` Adam steps of every student on 0.5 * mean((a_student -
     a_teacher)^2) over replay states, then one more batch whose gradient g stays in .grad to steer the mutation.
     Independent noise for teacher and student (authors' code) gives a copy of its own teacher a gradient too. All
@@ -672,7 +669,7 @@ def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor:
     for step in range(steps + 1):
         states = encode(buffer.sample_obs(batch_size))[None].expand(n, -1, -1)
         teacher_noise = torch.randn(n, batch_size, rl_actor.action_scale.shape[0], device=buffer.device)
-        student_noise = teacher_noise if noise == "shared" else torch.randn_like(teacher_noise)
+        student_noise = teacher_noise if noise_sharing == "shared" else torch.randn_like(teacher_noise)
         with torch.no_grad():
             flat_states, flat_noise = states.reshape(1, n * batch_size, -1), teacher_noise.view(1, n * batch_size, -1)
             rl_actions = rl_actor.sample(flat_states, flat_noise)[0].view_as(teacher_noise)
@@ -908,7 +905,7 @@ def main(args: Args) -> dict:
                  for j in range(args.eval_episodes)]
 
     buffer = FrameStackReplayBuffer(args.buffer_size, (3, args.image_size, args.image_size), args.frame_stack,
-                                    act_dim, args.sigma_history_len, device, env.episode_frames,
+                                    act_dim, args.sigma_history_len, device, env.episode_steps,
                                     writers=max(args.pop_size, 1))  # Alg. 1 l.5
     drq = EnsembleDrQ(obs_shape, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
     population, distill_optimizer = None, None
@@ -925,7 +922,8 @@ def main(args: Args) -> dict:
                              eval_envs, obs_shape, learning_starts, device)  # a --resume restores the state here
 
     pay_owed_updates(drq, state, machinery.stop)  # a run resumed after a signal first pays what it still owed
-    while machinery.generation_boundary():  # log, checkpoint when due, stop on a signal; False at the budget's end
+    machinery.generation_boundary()  # log, checkpoint when due
+    while state.frames < args.total_timesteps and machinery.stop.signum is None:
         # ---- (a)-(d) one generation of the population, once the random phase is over
         gen = None
         if population is not None and state.frames >= learning_starts:
@@ -961,6 +959,9 @@ def main(args: Args) -> dict:
         state.owed_batch = dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch \
             else args.batch_size
         pay_owed_updates(drq, state, machinery.stop)
+        machinery.generation_boundary()  # between generations, no episode half played
+    if machinery.stop.signum is not None:  # SIGINT/SIGTERM: checkpoint, then exit with 128 + the signal
+        machinery.exit_on_signal()
     return machinery.finish()
 
 
@@ -1066,7 +1067,7 @@ class DMCPixels:
     axis (uint8 [3*stack, size, size]), `action_repeat` physics steps per agent step with their rewards summed, and
     one render per agent step, after the repeat. The gymnasium-style step returns (obs, reward, terminated, truncated,
     info): a last step with discount 0 is a terminal state (terminated), any other last step or the
-    `episode_frames`-th agent step a time-out (truncated, the target bootstraps)."""
+    `episode_steps`-th agent step a time-out (truncated, the target bootstraps)."""
 
     def __init__(self, env_id: str, seed: int, action_repeat: int = 0, frame_stack: int = 3, size: int = 84,
                  fast_render: bool = False, extra_agent_steps: int = 0):
@@ -1094,7 +1095,7 @@ class DMCPixels:
         # agent steps per episode; a task without a time limit (dm_control's private _step_limit absent or infinite)
         # is cut at the suite's usual 1000 physics steps, so that a population's generation ends
         step_limit = getattr(self.env, "_step_limit", math.inf)
-        self.episode_frames = int(round(step_limit if math.isfinite(step_limit) else 1000)) // self.action_repeat
+        self.episode_steps = int(round(step_limit if math.isfinite(step_limit) else 1000)) // self.action_repeat
 
     def render(self) -> np.ndarray:
         if self.camera is not None:
@@ -1120,7 +1121,7 @@ class DMCPixels:
         self.frames.append(self.render())
         self.t += 1
         terminated = time_step.last() and time_step.discount == 0  # dm_env: a termination has discount 0
-        truncated = not terminated and (time_step.last() or self.t >= self.episode_frames)
+        truncated = not terminated and (time_step.last() or self.t >= self.episode_steps)
         return np.concatenate(self.frames), reward, terminated, truncated, {}
 
     def close(self):
@@ -1353,25 +1354,25 @@ def load_checkpoint(path, device="cpu", flag="checkpoint"):
                                 ckpt["action_high"], args["feature_dim"]).to(device)
     rl_actor = new_actor(1)
     rl_actor.load_state_dict(ckpt["rl_actor"])
-    elite = None
+    elite_actor = None
     if ckpt["population"] is not None and ckpt["elite_index"] is not None:
         population = new_actor(args["pop_size"])
         population.load_state_dict(ckpt["population"])
-        elite = new_actor(1)
-        copy_member(elite, 0, population, ckpt["elite_index"])
-    return rl_actor, elite, critic, args
+        elite_actor = new_actor(1)
+        copy_member(elite_actor, 0, population, ckpt["elite_index"])
+    return rl_actor, elite_actor, critic, args
 
 
 def evaluate_checkpoint(args: Args) -> dict:
-    rl_actor, elite, critic, saved = load_checkpoint(args.evaluate_checkpoint, flag="--evaluate-checkpoint")
+    rl_actor, elite_actor, critic, saved = load_checkpoint(args.evaluate_checkpoint, flag="--evaluate-checkpoint")
     known = {k: v for k, v in saved.items() if k in asdict(Args())}
-    run = Args(**{**known, "evaluate_checkpoint": None, "fast_render": args.fast_render})  # its env and image size
-    envs = [make_env(run, args.seed + 10_000 + j) for j in range(args.eval_episodes)]
+    saved_args = Args(**{**known, "evaluate_checkpoint": None, "fast_render": args.fast_render})  # its env, image size
+    envs = [make_env(saved_args, args.seed + 10_000 + j) for j in range(args.eval_episodes)]
     encode = lambda obs: critic.encoder(obs)
     with torch.no_grad():
         result = {"rl_return": evaluate(rl_actor, encode, envs, "cpu")}
-        if elite is not None:
-            result["elite_return"] = evaluate(elite, encode, envs, "cpu")
+        if elite_actor is not None:
+            result["elite_return"] = evaluate(elite_actor, encode, envs, "cpu")
     print("evaluation " + json.dumps(strict_json(result)))
     return result
 
@@ -1412,7 +1413,7 @@ def q_bias(actor: Actor, critic: EnsembleCritic, encode, env, gamma: float, devi
     return bias, bias / max(abs(float(np.mean(returns[:horizon]))), 1e-6)
 
 
-def pop_stats(drq: EnsembleDrQ) -> dict:
+def take_update_stats(drq: EnsembleDrQ) -> dict:
     """Means of the update statistics since the last call (logging's host syncs, one per statistic)."""
     out = {key: float(torch.stack(values).mean()) for key, values in drq.stats.items()}
     out["losses/alpha"] = float(drq.log_alpha.detach().exp())
@@ -1487,6 +1488,9 @@ def provenance(device) -> dict:
     """What made this run, so that it can be rerun with the same software: the project's commit and whether the
     checkout differed from it, this script's digest, the versions that decide the numbers, a digest of every
     installed package (`pip freeze`'s name==version lines, sorted), the CPU or GPU and the thread count."""
+    import hashlib
+    import platform
+    import subprocess
     from importlib import metadata
 
     here = os.path.dirname(os.path.abspath(__file__))
@@ -1598,7 +1602,7 @@ class RunMachinery:
         self.population, self.distill_optimizer = population, distill_optimizer
         self.rng, self.eval_envs = rng, eval_envs
         self.obs_shape, self.act_dim = obs_shape, env.action_low.shape[0]
-        self.learning_starts, self.repeat, self.episode_frames = learning_starts, env.action_repeat, env.episode_frames
+        self.learning_starts, self.repeat, self.episode_steps = learning_starts, env.action_repeat, env.episode_steps
         if learning_starts >= args.total_timesteps:
             print(f"note: --learning-starts {learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
                   f"plays random actions only (one update at most, at its last frame)", flush=True)
@@ -1622,7 +1626,7 @@ class RunMachinery:
                 f"|{k}|{v}|" for k, v in vars(args).items()))
             self.writer.add_scalar("charts/buffer_bytes", buffer_bytes(buffer), 0)
         self.start = (state.frames, time.time())  # frames/s of this process's frames (a resumed run's too)
-        self.learning_start = None  # (frames, seconds) at the first frame of the learning phase: learning_sps
+        self.learning_phase_start = None  # (frames, seconds) at the first frame of the learning phase: learning_sps
         self.learning_mark, self.boundary_mark = None, None  # generation boundaries of the learning phase: progress
         self.stop = StopRequest()
 
@@ -1655,7 +1659,7 @@ class RunMachinery:
     def finite(self, action: np.ndarray) -> np.ndarray:
         """Diverged weights: name the loss before the physics breaks on a non-finite action."""
         if not np.isfinite(action).all():
-            self.guard(pop_stats(self.drq))
+            self.guard(take_update_stats(self.drq))
         return action
 
     def log_generation(self, gen: Generation) -> None:
@@ -1665,12 +1669,12 @@ class RunMachinery:
         self.writer.add_scalar("charts/episodic_return", episode_return, self.state.frames)
         self.writer.add_scalar("charts/episodic_length", episode_length, self.state.frames)
 
-    def generation_boundary(self) -> bool:
-        """Between generations, no episode half played: log the updates, checkpoint when due, when asked to stop or
-        at the end (so that a larger --total-timesteps can extend the run), exit on a signal. False at the end."""
+    def generation_boundary(self) -> None:
+        """Between generations, no episode half played: log the updates, checkpoint when due and at the end (so that
+        a larger --total-timesteps can extend the run)."""
         args, state, drq, writer = self.args, self.state, self.drq, self.writer
         if drq.stats:
-            stats = pop_stats(drq)
+            stats = take_update_stats(drq)
             for key, value in stats.items():
                 writer.add_scalar(key, value, state.frames)
             if self.population is not None:  # the batch of the updates that paid for the population's frames
@@ -1683,25 +1687,28 @@ class RunMachinery:
         if self.learning_mark is None and state.frames >= self.learning_starts:
             self.learning_mark = self.boundary_mark
         at_end = state.frames >= args.total_timesteps and args.checkpoint_freq > 0
-        if self.stop.signum is not None or state.next_checkpoint <= state.frames or at_end:
+        if state.next_checkpoint <= state.frames or at_end:
             while state.next_checkpoint <= state.frames:
                 state.next_checkpoint += args.checkpoint_freq
             state.checkpoint_frame = state.frames
             self.save()
-        if self.stop.signum is not None:
-            print(f"interrupted at frame {state.frames}; resume with: python {SCRIPT} --resume {self.run.dir}",
-                  file=sys.stderr, flush=True)
-            writer.close()
-            finish_tracking(self.tracking, None)
-            self.stop.restore()
-            sys.exit(128 + self.stop.signum)
-        return state.frames < args.total_timesteps
+
+    def exit_on_signal(self) -> None:
+        """SIGINT/SIGTERM, seen at a generation boundary: checkpoint, say how to resume, exit with 128 + signal."""
+        self.state.checkpoint_frame = self.state.frames
+        self.save()
+        print(f"interrupted at frame {self.state.frames}; resume with: python {SCRIPT} --resume {self.run.dir}",
+              file=sys.stderr, flush=True)
+        self.writer.close()
+        finish_tracking(self.tracking, None)
+        self.stop.restore()
+        sys.exit(128 + self.stop.signum)
 
     def evaluate_and_report(self, final: bool = False) -> None:
         """Evaluation, Q bias and the progress line, whichever is due at this frame (all of them at the end)."""
         args, state, writer, drq, population = self.args, self.state, self.writer, self.drq, self.population
-        if self.learning_start is None and state.frames >= self.learning_starts:
-            self.learning_start = (state.frames, time.time())
+        if self.learning_phase_start is None and state.frames >= self.learning_starts:
+            self.learning_phase_start = (state.frames, time.time())
         if state.frames >= state.next_eval or (final and (not state.eval_history
                                                           or state.eval_history[-1]["frames"] != state.frames)):
             record = {"frames": state.frames, "rl_return": evaluate(drq.actor, drq.encode, self.eval_envs, self.device)}
@@ -1719,7 +1726,7 @@ class RunMachinery:
                 state.next_eval += args.eval_freq
         if state.frames >= state.next_bias and self.buffer.size >= self.learning_starts // self.repeat:
             bias = q_bias(drq.actor, drq.critic, drq.encode, self.bias_env, args.gamma, self.device,
-                          self.bias_generator, keep=self.episode_frames)
+                          self.bias_generator, keep=self.episode_steps)
             if bias is not None:
                 writer.add_scalar("q/bias", bias[0], state.frames)
                 writer.add_scalar("q/normalized_bias", bias[1], state.frames)
@@ -1736,8 +1743,8 @@ class RunMachinery:
         state, args = self.state, self.args
         self.stop.restore()
         learning_sps = None
-        if self.learning_start is not None and state.frames > self.learning_start[0]:
-            learning_sps = (state.frames - self.learning_start[0]) / (time.time() - self.learning_start[1])
+        if self.learning_phase_start is not None and state.frames > self.learning_phase_start[0]:
+            learning_sps = (state.frames - self.learning_phase_start[0]) / (time.time() - self.learning_phase_start[1])
         self.evaluate_and_report(final=True)
         summary = {"frames": state.frames, "rl_frames": state.rl_frames, "population_frames": state.population_frames,
                    "generations": state.generation, "updates": self.drq.num_updates, "learning_sps": learning_sps,

@@ -62,7 +62,7 @@ def pixel_cost(filled_counts):
     obs_shape = (3 * config.frame_stack, config.image_size, config.image_size)
     for filled in filled_counts:
         buffer = pixels.FrameStackReplayBuffer(filled, (3, config.image_size, config.image_size), config.frame_stack,
-                                               act_dim, config.sigma_history_len, cpu, episode_frames=125)
+                                               act_dim, config.sigma_history_len, cpu, episode_steps=125)
         buffer.frames.random_(0, 256)  # every frame and transition in use, as after `filled` stored transitions
         buffer.obs_frames.random_(0, buffer.frame_capacity)
         buffer.next_obs_frames.random_(0, buffer.frame_capacity)

@@ -232,7 +232,7 @@ def compare_update(part: str, device: str) -> dict:
             for _ in range(2):
                 learner.update(learner.args.batch_size)
         script = importlib.import_module("erltd_continuous" if part == "state" else "erltd_drq_pixels")
-        stats = script.pop_stats(learner)
+        stats = script.take_update_stats(learner)
         weights = [p.detach().cpu().double() for m in modules for p in m.state_dict().values()]
         results.append((stats, weights + [learner.log_alpha.detach().cpu().double().reshape(1)],
                         learner.buffer.sigma_history.cpu()))

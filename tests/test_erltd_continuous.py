@@ -37,7 +37,7 @@ def new_buffer(script, capacity, obs_dim, act_dim, history_len):
     """The script's replay buffer; on pixels, observations are one stacked frame of obs_dim channels of 1 x 1."""
     if script is pixels:
         return pixels.FrameStackReplayBuffer(capacity, (obs_dim, 1, 1), 1, act_dim, history_len, torch.device("cpu"),
-                                             episode_frames=1000)
+                                             episode_steps=1000)
     return erl.ReplayBuffer(capacity, obs_dim, act_dim, history_len, torch.device("cpu"))
 
 
@@ -50,10 +50,10 @@ def add_rows(script, buffer, obs, next_obs, actions, rewards, terminated):
 
 
 def run_distill(script, population, students, teacher_is_elite, elite, rl_actor, buffer, optimizer, steps,
-                batch_size, noise="independent"):
+                batch_size, noise_sharing="independent"):
     encode = dict(encode=lambda obs: obs.float().flatten(1) / 25.5 - 5) if script is pixels else {}
     return script.distill(population, students, teacher_is_elite, elite, rl_actor, buffer, optimizer, steps=steps,
-                          batch_size=batch_size, noise=noise, **encode)
+                          batch_size=batch_size, noise_sharing=noise_sharing, **encode)
 
 
 # ---------------------------------------------------------------- truncated-variance backup, eq. (2)-(4)
@@ -163,7 +163,7 @@ def test_an_update_advances_exactly_the_histories_it_sampled(script):
     cpu, rows = torch.device("cpu"), np.random.default_rng(0)
     if script is pixels:  # 16 x 16 RGB frames, stack 1
         args = pixels.Args(**sizes, feature_dim=4)
-        buffer = pixels.FrameStackReplayBuffer(20, (3, 16, 16), 1, 2, args.sigma_history_len, cpu, episode_frames=100)
+        buffer = pixels.FrameStackReplayBuffer(20, (3, 16, 16), 1, 2, args.sigma_history_len, cpu, episode_steps=100)
         frames = lambda: rows.integers(0, 256, (10, 3, 16, 16), dtype=np.uint8)
         buffer.add(frames(), frames(), rows.uniform(-1, 1, (10, 2)), np.ones(10), np.zeros(10), [True] * 10,
                    list(range(10)))
@@ -320,7 +320,7 @@ def test_distillation_lowers_the_student_teacher_distance_and_leaves_the_elite_a
               distance(population, 2, population, 0, states, noise_z)]
     elite_before = member_params(population, elite)
     first, last = run_distill(script, population, students, teacher_is_elite, elite, rl_actor, buffer, optimizer,
-                              steps=60, batch_size=64, noise=noise)
+                              steps=60, batch_size=64, noise_sharing=noise)
     after = [distance(population, 1, rl_actor, 0, states, noise_z),
              distance(population, 2, population, 0, states, noise_z)]
     assert after[0] < 0.5 * before[0] and after[1] < 0.5 * before[1]
@@ -1020,7 +1020,8 @@ def test_bad_input_exits_with_one_line(flags, message):
 @pytest.mark.parametrize("script_name", ["erltd_continuous.py", "erltd_drq_pixels.py"])
 def test_a_flag_that_does_not_exist_is_tyros_own_error(script_name):
     result = subprocess.run([sys.executable, "-W", "ignore", os.path.join(ROOT, script_name), "--alpha-hi", "0.5"],
-                            capture_output=True, text=True, timeout=120, cwd=ROOT, env=dict(os.environ, MUJOCO_GL="egl"))
+                            capture_output=True, text=True, timeout=120, cwd=ROOT,
+                            env=dict(os.environ, MUJOCO_GL="egl"))
     assert result.returncode != 0 and "Traceback" not in result.stderr and "--alpha-hi" in result.stderr
 
 

@@ -37,7 +37,7 @@ def test_random_shift_moves_each_sample_by_whole_pixels_within_4_and_differently
 
 def test_frame_stack_buffer_returns_exactly_the_stored_frames_across_episode_boundaries():
     stack, channels = 3, 3
-    buffer = pixels.FrameStackReplayBuffer(12, (channels, 4, 4), stack, 1, 15, torch.device("cpu"), episode_frames=4)
+    buffer = pixels.FrameStackReplayBuffer(12, (channels, 4, 4), stack, 1, 15, torch.device("cpu"), episode_steps=4)
     frame = lambda k: np.full((channels, 4, 4), k, dtype=np.uint8)  # frame k is filled with the value k
     expected = []  # (obs stack values, next obs stack values) per transition
     k = 0
@@ -65,8 +65,8 @@ class TaggedFrames:
     so that a stack read back from the frame ring names exactly the frames it holds."""
     next_id = 0
 
-    def __init__(self, episode_frames: int, frame_stack: int, channels: int):
-        self.episode_frames, self.stack, self.channels = episode_frames, frame_stack, channels
+    def __init__(self, episode_steps: int, frame_stack: int, channels: int):
+        self.episode_steps, self.stack, self.channels = episode_steps, frame_stack, channels
 
     def render(self):
         TaggedFrames.next_id += 1
@@ -81,7 +81,7 @@ class TaggedFrames:
     def step(self, action):
         self.t += 1
         self.frames = self.frames[1:] + [self.render()]
-        return np.concatenate(self.frames), 0.0, False, self.t == self.episode_frames, {}
+        return np.concatenate(self.frames), 0.0, False, self.t == self.episode_steps, {}
 
 
 @pytest.mark.parametrize("writers,stack,episodes_per_member", [(1, 3, 1), (2, 3, 1), (3, 3, 1), (5, 3, 1),
@@ -90,23 +90,23 @@ def test_frame_ring_matches_a_naive_buffer_with_the_population_writing_side_by_s
                                                                                     episodes_per_member):
     """Generations of `writers` envs through play_episodes (streams 0..M-1) and RL episodes (stream -1), in main's
     order, for many turns of the ring: every live transition's stacks equal those a naive buffer stored whole."""
-    capacity, episode_frames, channels = 60, 7, 3
+    capacity, episode_steps, channels = 60, 7, 3
     buffer = pixels.FrameStackReplayBuffer(capacity, (channels, 2, 2), stack, 1, 2, torch.device("cpu"),
-                                           episode_frames, writers=writers)
+                                           episode_steps, writers=writers)
     naive = []  # (obs, next_obs) of every transition, in the order added
 
     def record(env_ids, obs, next_obs, *rest):
         naive.extend(zip(obs, next_obs))
 
-    pop_envs = [TaggedFrames(episode_frames, stack, channels) for _ in range(writers)]
-    rl_env = TaggedFrames(episode_frames, stack, channels)
+    pop_envs = [TaggedFrames(episode_steps, stack, channels) for _ in range(writers)]
+    rl_env = TaggedFrames(episode_steps, stack, channels)
     policy = lambda obs: np.zeros((len(obs), 1), dtype=np.float32)
     rng = np.random.default_rng(0)
     for generation in range(30):  # at least 30 x 8 transitions: several turns of the 60-transition ring
-        budget = None if generation < 29 else int(rng.integers(1, writers * episode_frames))  # the last one is cut
+        budget = None if generation < 29 else int(rng.integers(1, writers * episode_steps))  # the last one is cut
         pixels.play_episodes(pop_envs, policy, episodes_per_member, budget, buffer, on_step=record)
         obs, first, done = rl_env.reset()[0], True, False
-        for _ in range(int(rng.integers(1, episode_frames + 1))):  # the RL episode, sometimes cut short
+        for _ in range(int(rng.integers(1, episode_steps + 1))):  # the RL episode, sometimes cut short
             next_obs, _, _, done, _ = rl_env.step(np.zeros(1))
             buffer.add(obs[None], next_obs[None], np.zeros((1, 1)), [0.0], [False], [first], [-1])
             naive.append((obs, next_obs))
@@ -129,8 +129,8 @@ def test_a_dmc_step_with_discount_0_is_terminal_and_a_time_out_is_not():
     assert env.step(np.zeros(1))[2:4] == (True, False)
     env.env.step = dmc_step
     env.reset()
-    ends = [env.step(np.zeros(1))[2:4] for _ in range(env.episode_frames)]
-    assert ends[-1] == (False, True) and ends[:-1] == [(False, False)] * (env.episode_frames - 1)
+    ends = [env.step(np.zeros(1))[2:4] for _ in range(env.episode_steps)]
+    assert ends[-1] == (False, True) and ends[:-1] == [(False, False)] * (env.episode_steps - 1)
 
 
 def test_a_task_without_a_time_limit_is_cut_at_1000_physics_steps(monkeypatch):
@@ -139,7 +139,7 @@ def test_a_task_without_a_time_limit_is_cut_at_1000_physics_steps(monkeypatch):
     monkeypatch.setattr(suite, "load", lambda domain, task, task_kwargs: load(
         domain, task, task_kwargs={**task_kwargs, "time_limit": float("inf")}))
     env = pixels.DMCPixels("cartpole-swingup", seed=0, action_repeat=8, size=16, fast_render=True)
-    assert env.env._step_limit == float("inf") and env.episode_frames == 125
+    assert env.env._step_limit == float("inf") and env.episode_steps == 125
     env.reset()
     ends = [env.step(np.zeros(1))[3] for _ in range(125)]
     assert ends == [False] * 124 + [True]
@@ -164,7 +164,7 @@ def test_action_repeat_sums_rewards_and_renders_once_per_agent_step():
     rewards = [single.step(action)[1] for _ in range(4)]
     assert reward == pytest.approx(sum(rewards)) and reward > 0
     assert len(renders) == 4 and obs.shape == (9, 32, 32) and obs.dtype == np.uint8
-    assert not terminated and repeated.episode_frames == 250 and single.episode_frames == 1000
+    assert not terminated and repeated.episode_steps == 250 and single.episode_steps == 1000
     # PlaNet's action repeat per domain
     assert pixels.DMCPixels("cartpole-swingup", 0, size=32, fast_render=True).action_repeat == 8
     assert pixels.DMCPixels("walker-walk", 0, size=32, fast_render=True).action_repeat == 2
