@@ -538,18 +538,33 @@ class EnsembleDrQ:
         new_actions, log_prob = self.actor.sample(features[None])
         q_all = self.critic(None, new_actions[0], detach=True, features=features)
         q_pi = q_all.min(0).values if self.actor_takes_min else q_all.mean(0)
-        return (alpha * log_prob[0] - q_pi).mean(), log_prob.detach()
+        return (alpha * log_prob[0] - q_pi).mean(), log_prob[0].detach()
 
     def update(self, batch_size: int) -> None:
+        """One critic update (Alg. 1 l.13-19), then the delayed actor, temperature and target steps (l.20-22); the
+        REDQ subset is drawn here, as in the state script."""
         args = self.args
         obs, actions, rewards, next_obs, terminated, idx = self.buffer.sample(batch_size)  # Alg. 1 l.13
+        redq = torch.randperm(args.num_q, device=idx.device)[: args.redq_subset] if args.backup == "redq" else None
+        stats, actor_obs = self.critic_step(obs, actions, rewards, next_obs, terminated, idx, redq)
+        if self.num_updates % args.policy_frequency == 0:  # Alg. 1 l.20-22, delayed as DrQ
+            stats.update(self.actor_and_alpha_step(actor_obs))
+            with torch.no_grad():  # the whole critic, encoder included, as DrQ
+                torch._foreach_lerp_(self.targets, self.online, args.tau)
+        self.num_updates += 1
+        for key, value in stats.items():  # kept on the device: no host sync (and no op) until logging
+            self.stats.setdefault(key, []).append(value)
+
+    def critic_step(self, obs, actions, rewards, next_obs, terminated, idx, redq) -> tuple:
+        """Alg. 1 l.14-19: the TV target of the batch, averaged over the shifts of s', one critic step on it. Returns
+        the statistics and the first shifted s (the actor's input, as DrQ)."""
+        args = self.args
         alpha = self.log_alpha.detach().exp()
         with torch.no_grad():  # Alg. 1 l.14-16, once per shift of s'; sigma's history advances once per update
             q_next, next_log_prob = self.target_values(next_obs)
             sigmas = torch.stack([ensemble_spread(q, args.spread) for q in q_next])
             sigma = sigmas.mean(0)
             history_std = self.buffer.push_sigma(idx, sigma)
-            redq = torch.randperm(args.num_q, device=idx.device)[: args.redq_subset] if args.backup == "redq" else None
             targets, penalties = [], []
             for q, log_prob, sigma_shift in zip(q_next, next_log_prob, sigmas):
                 value_next, penalty = BACKUPS[args.backup](q, sigma_shift, history_std, args, redq)
@@ -562,18 +577,10 @@ class EnsembleDrQ:
         if args.max_grad_norm:
             nn.utils.clip_grad_norm_(self.critic.parameters(), args.max_grad_norm, foreach=True)
         self.critic_optimizer.step()
-        stats = {"losses/qf_loss": critic_loss.detach(), "losses/qf_values": q_mean,
-                 "q/sigma_mean": sigma.mean(), "q/penalty_mean": torch.stack(penalties).mean(),
-                 "q/truncation_fraction": (history_std > args.truncation_threshold).float().mean(),
-                 "q/sigma_history_std": history_std.mean()}
-
-        if self.num_updates % args.policy_frequency == 0:  # Alg. 1 l.20-22, delayed as DrQ
-            stats.update(self.actor_and_alpha_step(actor_obs))
-            with torch.no_grad():  # the whole critic, encoder included, as DrQ
-                torch._foreach_lerp_(self.targets, self.online, args.tau)
-        self.num_updates += 1
-        for key, value in stats.items():  # kept on the device: no host sync (and no op) until logging
-            self.stats.setdefault(key, []).append(value)
+        return {"losses/qf_loss": critic_loss.detach(), "losses/qf_values": q_mean,
+                "q/sigma_mean": sigma.mean(), "q/penalty_mean": torch.stack(penalties).mean(),
+                "q/truncation_fraction": (history_std > args.truncation_threshold).float().mean(),
+                "q/sigma_history_std": history_std.mean()}, actor_obs
 
     def actor_and_alpha_step(self, obs) -> dict:
         """Alg. 1 l.21: an actor and a temperature step (towards -|A|) in one backward pass: no shared parameter."""

@@ -179,6 +179,34 @@ def test_an_update_advances_exactly_the_histories_it_sampled(script):
 
 
 @BOTH
+def test_both_learners_draw_the_redq_subset_in_update_and_hand_it_to_the_critic_step(script):
+    """The twins' update has one shape: sample, draw REDQ's subset, critic_step(..., redq), then the delayed steps."""
+    torch.manual_seed(0)
+    sizes = dict(batch_size=4, num_q=4, backup="redq", redq_subset=2, critic_hidden=8, critic_layers=1,
+                 actor_hidden=8)
+    cpu, rows = torch.device("cpu"), np.random.default_rng(0)
+    if script is pixels:
+        args = pixels.Args(**sizes, feature_dim=4)
+        buffer = pixels.FrameStackReplayBuffer(20, (3, 16, 16), 1, 2, args.sigma_history_len, cpu, episode_steps=100)
+        frames = lambda: rows.integers(0, 256, (10, 3, 16, 16), dtype=np.uint8)
+        buffer.add(frames(), frames(), rows.uniform(-1, 1, (10, 2)), np.ones(10), np.zeros(10), [True] * 10,
+                   list(range(10)))
+        learner = pixels.EnsembleDrQ((3, 16, 16), 2, -np.ones(2), np.ones(2), args, buffer, cpu)
+    else:
+        args = erl.Args(**sizes)
+        buffer = erl.ReplayBuffer(20, 3, 2, args.sigma_history_len, cpu)
+        buffer.add(rows.normal(size=(10, 3)), rows.normal(size=(10, 3)), rows.uniform(-1, 1, (10, 2)), np.ones(10),
+                   np.zeros(10))
+        learner = erl.EnsembleSAC(3, 2, -np.ones(2), np.ones(2), args, buffer, cpu)
+    seen, step = [], learner.critic_step
+    learner.critic_step = lambda *inputs: seen.append(inputs[-1]) or step(*inputs)
+    learner.update(4)
+    assert len(seen) == 1 and seen[0].shape == (2,) and len(set(seen[0].tolist())) == 2  # two distinct heads of 4
+    actor_loss, log_prob = learner.actor_loss(buffer.sample(4)[0], torch.tensor(0.1))
+    assert actor_loss.shape == () and log_prob.shape == (4,) and not log_prob.requires_grad  # the same in both
+
+
+@BOTH
 def test_dynamic_batch_formula(script):
     assert script.dynamic_batch_size(0, 1_000_000) == 32
     assert script.dynamic_batch_size(10_000, 1_000_000) == 34  # int(2.56) + 32
