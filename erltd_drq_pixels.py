@@ -738,6 +738,68 @@ def mutate(population: Actor, students, mutation: str, scale: float) -> torch.Te
     return size.sqrt()
 
 
+# ---------------------------------------------------------------- the environment: a DMC task seen through its camera
+class DMCPixels:
+    """A DeepMind Control task seen through its camera: `frame_stack` rendered RGB frames stacked on the channel
+    axis (uint8 [3*stack, size, size]), `action_repeat` physics steps per agent step with their rewards summed, and
+    one render per agent step, after the repeat. The gymnasium-style step returns (obs, reward, terminated, truncated,
+    info): a last step with discount 0 is a terminal state (terminated), any other last step or the
+    `episode_steps`-th agent step a time-out (truncated, the target bootstraps)."""
+
+    def __init__(self, env_id: str, seed: int, action_repeat: int = 0, frame_stack: int = 3, size: int = 84,
+                 fast_render: bool = False, extra_agent_steps: int = 0):
+        domain, task = parse_env_id(env_id)
+        self.env = import_suite().load(domain, task, task_kwargs={"random": seed})
+        if extra_agent_steps:  # the Q-bias env: its episodes run on past the time limit (Monte-Carlo tails)
+            limit = getattr(self.env, "_step_limit", math.inf)
+            self.env = import_suite().load(domain, task, task_kwargs={"random": seed, "time_limit": (
+                (limit if math.isfinite(limit) else 1000) + extra_agent_steps * (action_repeat or ACTION_REPEAT.get(
+                    domain, 1))) * self.env.control_timestep()})
+        self.action_repeat = action_repeat or ACTION_REPEAT.get(domain, 1)
+        self.size, self.camera_id = size, CAMERA_ID.get(domain, 0)
+        spec = self.env.action_spec()
+        self.action_low, self.action_high = spec.minimum.astype(np.float32), spec.maximum.astype(np.float32)
+        self.frames = collections.deque(maxlen=frame_stack)
+        self.camera = fast_camera(self.env, size, self.camera_id) if fast_render else None  # --fast-render (below)
+        # agent steps per episode; a task without a time limit (dm_control's private _step_limit absent or infinite)
+        # is cut at the suite's usual 1000 physics steps, so that a population's generation ends
+        step_limit = getattr(self.env, "_step_limit", math.inf)
+        self.episode_steps = int(round(step_limit if math.isfinite(step_limit) else 1000)) // self.action_repeat
+
+    def render(self) -> np.ndarray:
+        if self.camera is not None:
+            return self.camera.render().transpose(2, 0, 1).copy()
+        return self.env.physics.render(self.size, self.size, camera_id=self.camera_id).transpose(2, 0, 1).copy()
+
+    def reset(self):
+        self.env.reset()
+        self.t, frame = 0, self.render()
+        for _ in range(self.frames.maxlen):
+            self.frames.append(frame)
+        return np.concatenate(self.frames), {}
+
+    def step(self, action):
+        if not np.isfinite(action).all():
+            fail("a policy's action is not finite (its weights diverged): lower the learning rates")
+        reward = 0.0
+        for _ in range(self.action_repeat):
+            time_step = self.env.step(action)
+            reward += time_step.reward or 0.0
+            if time_step.last():
+                break
+        self.frames.append(self.render())
+        self.t += 1
+        terminated = time_step.last() and time_step.discount == 0  # dm_env: a termination has discount 0
+        truncated = not terminated and (time_step.last() or self.t >= self.episode_steps)
+        return np.concatenate(self.frames), reward, terminated, truncated, {}
+
+    def close(self):
+        if self.camera is not None:
+            self.camera._render_context = None
+        self.env.close()
+
+
+
 # ---------------------------------------------------------------- rollouts and evaluation
 def play_episodes(envs, policy, episodes_per_env=1, step_budget=None, buffer=None, on_step=None):
     """Step all `envs` side by side until each has finished `episodes_per_env` episodes or `step_budget` agent
@@ -1069,72 +1131,17 @@ def parse_env_id(env_id: str):
     return domain, task
 
 
-class DMCPixels:
-    """A DeepMind Control task seen through its camera: `frame_stack` rendered RGB frames stacked on the channel
-    axis (uint8 [3*stack, size, size]), `action_repeat` physics steps per agent step with their rewards summed, and
-    one render per agent step, after the repeat. The gymnasium-style step returns (obs, reward, terminated, truncated,
-    info): a last step with discount 0 is a terminal state (terminated), any other last step or the
-    `episode_steps`-th agent step a time-out (truncated, the target bootstraps)."""
+def fast_camera(env, size: int, camera_id: int):
+    """--fast-render: MSAA off (before the first render), shadows and reflections off, one camera (and scene) reused
+    for every frame."""
+    import mujoco
+    from dm_control.mujoco.engine import Camera
 
-    def __init__(self, env_id: str, seed: int, action_repeat: int = 0, frame_stack: int = 3, size: int = 84,
-                 fast_render: bool = False, extra_agent_steps: int = 0):
-        domain, task = parse_env_id(env_id)
-        self.env = import_suite().load(domain, task, task_kwargs={"random": seed})
-        if extra_agent_steps:  # the Q-bias env: its episodes run on past the time limit (Monte-Carlo tails)
-            limit = getattr(self.env, "_step_limit", math.inf)
-            self.env = import_suite().load(domain, task, task_kwargs={"random": seed, "time_limit": (
-                (limit if math.isfinite(limit) else 1000) + extra_agent_steps * (action_repeat or ACTION_REPEAT.get(
-                    domain, 1))) * self.env.control_timestep()})
-        self.action_repeat = action_repeat or ACTION_REPEAT.get(domain, 1)
-        self.size, self.camera_id = size, CAMERA_ID.get(domain, 0)
-        spec = self.env.action_spec()
-        self.action_low, self.action_high = spec.minimum.astype(np.float32), spec.maximum.astype(np.float32)
-        self.frames = collections.deque(maxlen=frame_stack)
-        self.camera = None
-        if fast_render:  # MSAA off must come before the first render; one camera (and scene) for every frame
-            import mujoco
-            from dm_control.mujoco.engine import Camera
-
-            self.env.physics.model.vis.quality.offsamples = 0
-            self.camera = Camera(self.env.physics, size, size, self.camera_id)
-            self.camera._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-            self.camera._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        # agent steps per episode; a task without a time limit (dm_control's private _step_limit absent or infinite)
-        # is cut at the suite's usual 1000 physics steps, so that a population's generation ends
-        step_limit = getattr(self.env, "_step_limit", math.inf)
-        self.episode_steps = int(round(step_limit if math.isfinite(step_limit) else 1000)) // self.action_repeat
-
-    def render(self) -> np.ndarray:
-        if self.camera is not None:
-            return self.camera.render().transpose(2, 0, 1).copy()
-        return self.env.physics.render(self.size, self.size, camera_id=self.camera_id).transpose(2, 0, 1).copy()
-
-    def reset(self):
-        self.env.reset()
-        self.t, frame = 0, self.render()
-        for _ in range(self.frames.maxlen):
-            self.frames.append(frame)
-        return np.concatenate(self.frames), {}
-
-    def step(self, action):
-        if not np.isfinite(action).all():
-            fail("a policy's action is not finite (its weights diverged): lower the learning rates")
-        reward = 0.0
-        for _ in range(self.action_repeat):
-            time_step = self.env.step(action)
-            reward += time_step.reward or 0.0
-            if time_step.last():
-                break
-        self.frames.append(self.render())
-        self.t += 1
-        terminated = time_step.last() and time_step.discount == 0  # dm_env: a termination has discount 0
-        truncated = not terminated and (time_step.last() or self.t >= self.episode_steps)
-        return np.concatenate(self.frames), reward, terminated, truncated, {}
-
-    def close(self):
-        if self.camera is not None:
-            self.camera._render_context = None
-        self.env.close()
+    env.physics.model.vis.quality.offsamples = 0
+    camera = Camera(env.physics, size, size, camera_id)
+    camera._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+    camera._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+    return camera
 
 
 def make_env(args: Args, seed: int, video_dir: Optional[str] = None, extra_agent_steps: int = 0) -> DMCPixels:
