@@ -5,16 +5,12 @@
 # Algorithm 1, "eq. (N)" its equations; README.md lists where we deviate.
 from __future__ import annotations  # lazy: the choices of --backup and --mutation are the tables below
 
-import ctypes
-import glob
 import json
 import math
 import os
 import random
-import re
 import signal
 import sys
-import threading
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Callable, Literal, NamedTuple, Optional
@@ -904,18 +900,6 @@ def fail(message: str) -> None:
     sys.exit(f"{os.path.basename(sys.argv[0]) or 'erltd'}: error: {message}")
 
 
-def keep_freed_memory_in_the_heap() -> None:
-    """glibc hands freed blocks over 128 KB back to the OS and page-faults them in again at the next allocation; the
-    critics' [K, batch, hidden] activations pay that on every update. Raising the thresholds took a K = 4,
-    batch-256 CPU update from 12.3 to 8.9 ms here (README, Speed). No-op where the C library is not glibc."""
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        libc.mallopt(-3, 256 << 20)  # M_MMAP_THRESHOLD
-        libc.mallopt(-1, 512 << 20)  # M_TRIM_THRESHOLD
-    except (OSError, AttributeError):
-        pass
-
-
 def compile_learner(sac: EnsembleSAC) -> None:
     """--compile, as LeanRL: the learner's two steps, its eager code unchanged, through torch.compile. One graph serves
     every batch size (dynamic=True: the dynamic batch grows with the buffer); on CUDA it is replayed as CUDA graphs
@@ -1089,6 +1073,8 @@ class StopRequest:
     128 + signum (130 / 143). A second signal exits at once."""
 
     def __init__(self):
+        import threading
+
         self.signum, self.previous = None, {}
         if threading.current_thread() is threading.main_thread():
             self.previous = {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -1219,6 +1205,8 @@ def start_tracking(args: Args, run_name: str, run_dir: str):
     WANDB_MODE=offline keeps it on disk. Must start before the SummaryWriter. Returns the wandb run or None."""
     if not args.track:
         return None
+    import re
+
     import wandb  # present: validate_args checked
 
     return wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
@@ -1230,6 +1218,8 @@ def finish_tracking(tracking, video_dir: Optional[str]) -> None:
     """Upload the evaluation videos (--capture-video) and close the wandb run."""
     if tracking is None:
         return
+    import glob
+
     import wandb
 
     for path in sorted(glob.glob(os.path.join(video_dir or "", "*.mp4"))) if video_dir else []:
@@ -1337,7 +1327,6 @@ def start_run(args: Args):
     torch.use_deterministic_algorithms(args.torch_deterministic, warn_only=True)
     if args.threads:
         torch.set_num_threads(args.threads)
-    keep_freed_memory_in_the_heap()
     return args, Run(run_name, run_dir, checkpoint_path, ckpt, f"videos/{run_name}" if args.capture_video else None)
 
 

@@ -9,16 +9,12 @@
 from __future__ import annotations  # lazy: the choices of --backup and --mutation are the tables below
 
 import collections
-import ctypes
-import glob
 import json
 import math
 import os
 import random
-import re
 import signal
 import sys
-import threading
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Callable, Literal, NamedTuple, Optional
@@ -1089,18 +1085,6 @@ def fail(message: str) -> None:
     sys.exit(f"{os.path.basename(sys.argv[0]) or 'erltd'}: error: {message}")
 
 
-def keep_freed_memory_in_the_heap() -> None:
-    """glibc hands freed blocks over 128 KB back to the OS and page-faults them in again at the next allocation; the
-    critics' [K, batch, hidden] activations pay that on every update (measured on the state script's K = 4, batch-256
-    CPU update, 12.3 to 8.9 ms: README, Speed; not measured here). No-op where the C library is not glibc."""
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        libc.mallopt(-3, 256 << 20)  # M_MMAP_THRESHOLD
-        libc.mallopt(-1, 512 << 20)  # M_TRIM_THRESHOLD
-    except (OSError, AttributeError):
-        pass
-
-
 # ---- the environment: a DMC task from pixels, rendered with MuJoCo's GL
 def gl_failure(error: Exception) -> str:
     return (f"cannot render with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r} ({type(error).__name__}: {error}); "
@@ -1330,6 +1314,8 @@ class StopRequest:
     128 + signum (130 / 143). A second signal exits at once."""
 
     def __init__(self):
+        import threading
+
         self.signum, self.previous = None, {}
         if threading.current_thread() is threading.main_thread():
             self.previous = {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -1468,6 +1454,8 @@ def start_tracking(args: Args, run_name: str, run_dir: str):
     WANDB_MODE=offline keeps it on disk. Must start before the SummaryWriter. Returns the wandb run or None."""
     if not args.track:
         return None
+    import re
+
     import wandb  # present: validate_args checked
 
     return wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
@@ -1479,6 +1467,8 @@ def finish_tracking(tracking, video_dir: Optional[str]) -> None:
     """Upload the evaluation videos (--capture-video) and close the wandb run."""
     if tracking is None:
         return
+    import glob
+
     import wandb
 
     for path in sorted(glob.glob(os.path.join(video_dir or "", "*.mp4"))) if video_dir else []:
@@ -1585,7 +1575,6 @@ def start_run(args: Args):
     torch.use_deterministic_algorithms(args.torch_deterministic, warn_only=True)
     if args.threads:
         torch.set_num_threads(args.threads)
-    keep_freed_memory_in_the_heap()
     return args, Run(run_name, run_dir, checkpoint_path, ckpt, f"videos/{run_name}" if args.capture_video else None)
 
 
