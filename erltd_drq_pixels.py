@@ -1210,55 +1210,93 @@ def model_state(drq: EnsembleDrQ, population: Optional[Actor], elite, obs_shape,
             "population": None if population is None else population.state_dict()}
 
 
-LEARNER_MODULES = ("actor", "critic", "critic_target", "actor_optimizer", "critic_optimizer", "alpha_optimizer")
-BUFFER_FIELDS = ("obs_frames", "next_obs_frames", "actions", "rewards", "terminated", "sigma_history", "sigma_count")
+# a buffer's preallocated rows: the field that counts the filled ones (transitions, and the frame ring's frames)
+FILLED_ROWS = {"capacity": "size", "frame_capacity": "frames_filled"}
 
 
-def learner_state(drq: EnsembleDrQ) -> dict:
-    return {**{name: getattr(drq, name).state_dict() for name in LEARNER_MODULES}, "log_alpha": drq.log_alpha.detach(),
-            "num_updates": drq.num_updates}
+def training_state(obj, owned: set, path: str) -> dict:
+    """Every piece of training state that `obj`'s attributes hold, found by type, so that a field added to the
+    learner, the buffer or the population is saved without an edit here: modules and optimisers (their state_dict),
+    tensors (a buffer's preallocated rows up to their filled count, FILLED_ROWS), numbers, strings, devices,
+    containers of them and generators. Left out: code (methods, functions), the run's Args, references to tensors
+    that a saved module owns (`owned`) and to the other saved objects. Anything else is a one-line error at the
+    first checkpoint: a field that cannot be restored must not be lost silently."""
+    if isinstance(obj, nn.Module):
+        return {"state_dict": obj.state_dict()}
+    filled = {getattr(obj, total): getattr(obj, count) for total, count in FILLED_ROWS.items() if hasattr(obj, total)}
+
+    def encode(value, where):
+        if isinstance(value, (nn.Module, torch.optim.Optimizer)):
+            return {"state_dict": value.state_dict()}
+        if isinstance(value, torch.Tensor):
+            rows = filled.get(value.shape[0], len(value)) if value.dim() else None
+            return value.detach() if rows is None or rows == len(value) else value[:rows].clone()
+        if isinstance(value, torch.Generator):
+            return {"torch_generator": value.get_state()}
+        if isinstance(value, np.random.Generator):
+            return {"numpy_generator": value.bit_generator.state}
+        if value is None or isinstance(value, (bool, int, float, str, torch.device)):
+            return value
+        if isinstance(value, (list, tuple)):
+            return type(value)(encode(v, f"{where}[{i}]") for i, v in enumerate(value))
+        if isinstance(value, dict):
+            return {k: encode(v, f"{where}[{k!r}]") for k, v in value.items()}
+        fail(f"checkpoint: {where} is a {type(value).__name__}, which a checkpoint cannot save; keep it out of the "
+             f"training state (a method or a module field) or make it a tensor, a number or a module")
+
+    state = {}
+    for name, value in vars(obj).items():
+        if callable(value) and not isinstance(value, (nn.Module, torch.optim.Optimizer)) or isinstance(value, Args) \
+                or id(value) in owned or (isinstance(value, (list, tuple)) and value and all(id(v) in owned
+                                                                                          for v in value)):
+            continue  # code, the run's arguments, or a reference to state saved elsewhere
+        state[name] = encode(value, f"{path}.{name}")
+    return state
 
 
-def load_learner_state(drq: EnsembleDrQ, state: dict) -> None:
-    for name, value in state.items():
-        if name == "log_alpha":
+def set_training_state(obj, state: dict) -> None:
+    """Puts a training_state back: modules and optimisers load their state_dict, tensors are written in place (the
+    optimisers hold them), the buffer's filled rows first; everything else is set as saved."""
+    if isinstance(obj, nn.Module):
+        obj.load_state_dict(state["state_dict"])
+        return
+
+    def decode(current, saved):
+        if isinstance(current, (nn.Module, torch.optim.Optimizer)):
+            current.load_state_dict(saved["state_dict"])
+        elif isinstance(current, torch.Generator):
+            current.set_state(saved["torch_generator"])
+        elif isinstance(current, np.random.Generator):
+            current.bit_generator.state = saved["numpy_generator"]
+        elif isinstance(current, torch.Tensor) and current.dim() and saved.shape[1:] == current.shape[1:]:
             with torch.no_grad():
-                drq.log_alpha.copy_(value)
-        elif name == "num_updates":
-            drq.num_updates = value
+                current[: len(saved)] = saved.to(current.device)
+        elif isinstance(current, torch.Tensor) and saved.shape == current.shape:
+            with torch.no_grad():
+                current.copy_(saved)
+        elif isinstance(current, list) and len(current) == len(saved) and all(
+                isinstance(c, torch.Tensor) for c in current):
+            for c, s in zip(current, saved):
+                decode(c, s)
         else:
-            getattr(drq, name).load_state_dict(value)
+            return saved
+        return current
+
+    for name, saved in state.items():
+        setattr(obj, name, decode(getattr(obj, name, None), saved))
 
 
-def buffer_state(buffer: FrameStackReplayBuffer) -> dict:
-    """The filled part only (cloned: saving a slice would save the whole preallocated storage)."""
-    return {"ptr": buffer.ptr, "size": buffer.size, "frame_ptr": buffer.frame_ptr,
-            "frames_filled": buffer.frames_filled,
-            "stream_stack": dict(buffer.stream_stack),  # a full ring is saved as it is (no 2 GB copy)
-            "frames": buffer.frames if buffer.frames_filled == buffer.frame_capacity else
-            buffer.frames[: buffer.frames_filled].clone(),
-            **{k: getattr(buffer, k)[: buffer.size].clone() for k in BUFFER_FIELDS}}
-
-
-def load_buffer_state(buffer: FrameStackReplayBuffer, state: dict) -> None:
-    buffer.frames[: state["frames_filled"]] = state["frames"]
-    for k in BUFFER_FIELDS:
-        getattr(buffer, k)[: state["size"]] = state[k].to(getattr(buffer, k).device)
-    buffer.ptr, buffer.size, buffer.frame_ptr = state["ptr"], state["size"], state["frame_ptr"]
-    buffer.frames_filled, buffer.stream_stack = state["frames_filled"], dict(state["stream_stack"])
+def owned_by_saved(objects) -> set:
+    """ids of the saved objects and of every tensor their modules hold: references to them are not saved twice."""
+    owned = {id(o) for o in objects}
+    for o in objects:
+        for module in [o] if isinstance(o, nn.Module) else [v for v in vars(o).values() if isinstance(v, nn.Module)]:
+            owned |= {id(t) for t in (*module.parameters(), *module.buffers())}
+    return owned
 
 
 def buffer_bytes(buffer: FrameStackReplayBuffer) -> int:
-    return sum(getattr(buffer, k).numel() * getattr(buffer, k).element_size() for k in ("frames",) + BUFFER_FIELDS)
-
-
-def distill_optimizer_state(optimizer: PerMemberAdam) -> dict:
-    return {"m": optimizer.m, "v": optimizer.v, "steps": optimizer.steps}
-
-
-def load_distill_optimizer_state(optimizer: PerMemberAdam, state: dict) -> None:
-    for mine, saved in zip(optimizer.m + optimizer.v + [optimizer.steps], state["m"] + state["v"] + [state["steps"]]):
-        mine.copy_(saved)
+    return sum(t.numel() * t.element_size() for t in vars(buffer).values() if isinstance(t, torch.Tensor))
 
 
 def task_random(env) -> np.random.RandomState:
@@ -1637,22 +1675,25 @@ class RunMachinery:
         return model_state(self.drq, self.population, self.state.elite, self.obs_shape, self.act_dim, self.args)
 
     def restore(self, ckpt: dict) -> None:
-        load_learner_state(self.drq, ckpt["drq"])
-        load_buffer_state(self.buffer, ckpt["buffer"])
-        if self.population is not None:
-            self.population.load_state_dict(ckpt["population"])
-            load_distill_optimizer_state(self.distill_optimizer, ckpt["distill_optimizer"])
+        for name, obj in self.saved_objects().items():
+            set_training_state(obj, ckpt["training_state"][name])
         set_random_states(ckpt["random_states"], self.rng, self.bias_generator, self.all_envs)
         for name, value in ckpt["loop"].items():
             setattr(self.state, name, value)
 
+    def saved_objects(self) -> dict:
+        """What holds the training state, found in each by training_state: learner, buffer, population, optimiser."""
+        objects = {"learner": self.drq, "buffer": self.buffer, "population": self.population,
+                   "distill_optimizer": self.distill_optimizer}
+        return {name: obj for name, obj in objects.items() if obj is not None}
+
     def save(self) -> None:
+        objects = self.saved_objects()
+        owned = owned_by_saved(objects.values())
         write_checkpoint(self.run.checkpoint_path, {
-            **self.models(), "loop": asdict(self.state), "drq": learner_state(self.drq),
-            "buffer": buffer_state(self.buffer),
-            "random_states": random_states(self.rng, self.bias_generator, self.all_envs),
-            "distill_optimizer": None if self.population is None else
-            distill_optimizer_state(self.distill_optimizer)})
+            **self.models(), "loop": asdict(self.state),
+            "training_state": {name: training_state(obj, owned, name) for name, obj in objects.items()},
+            "random_states": random_states(self.rng, self.bias_generator, self.all_envs)})
         print(f"checkpoint at frame {self.state.frames}: {self.run.checkpoint_path} "
               f"({os.path.getsize(self.run.checkpoint_path):,} bytes)", flush=True)
 

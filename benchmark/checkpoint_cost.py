@@ -41,9 +41,11 @@ def main():
         sac = erl.EnsembleSAC(obs_dim, act_dim, low, high, config, buffer, cpu)
         sac.update(256)  # the optimisers hold their moments
         population = erl.Actor(config.pop_size, obs_dim, act_dim, config.actor_hidden, low, high)
-        state = {**erl.model_state(sac, population, 0, obs_dim, act_dim, config), "sac": erl.learner_state(sac),
-                 "buffer": erl.buffer_state(buffer),
-                 "distill_optimizer": erl.distill_optimizer_state(erl.PerMemberAdam(population.parameters(), 1e-4))}
+        objects = {"learner": sac, "buffer": buffer, "population": population,
+                   "distill_optimizer": erl.PerMemberAdam(population.parameters(), 1e-4)}
+        owned = erl.owned_by_saved(objects.values())  # what RunMachinery.save writes
+        state = {**erl.model_state(sac, population, 0, obs_dim, act_dim, config),
+                 "training_state": {name: erl.training_state(obj, owned, name) for name, obj in objects.items()}}
         path = os.path.join(tempfile.mkdtemp(), "checkpoint.pt")
         seconds = []
         for _ in range(3):
@@ -70,10 +72,11 @@ def pixel_cost(filled_counts):
         drq = pixels.EnsembleDrQ(obs_shape, act_dim, low, high, config, buffer, cpu)
         population = pixels.Actor(config.pop_size, drq.critic.encoder.out_dim, act_dim, config.actor_hidden, low,
                                   high, config.feature_dim)
-        state = {**pixels.model_state(drq, population, 0, obs_shape, act_dim, config), "drq": pixels.learner_state(drq),
-                 "buffer": pixels.buffer_state(buffer),
-                 "distill_optimizer": pixels.distill_optimizer_state(
-                     pixels.PerMemberAdam(population.parameters(), 1e-4))}
+        objects = {"learner": drq, "buffer": buffer, "population": population,
+                   "distill_optimizer": pixels.PerMemberAdam(population.parameters(), 1e-4)}
+        owned = pixels.owned_by_saved(objects.values())  # what RunMachinery.save writes
+        state = {**pixels.model_state(drq, population, 0, obs_shape, act_dim, config),
+                 "training_state": {name: pixels.training_state(obj, owned, name) for name, obj in objects.items()}}
         path = os.path.join(tempfile.mkdtemp(), "checkpoint.pt")
         start = time.perf_counter()
         pixels.write_checkpoint(path, state)

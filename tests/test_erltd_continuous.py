@@ -1327,3 +1327,98 @@ def test_the_updates_that_pay_for_the_population_use_the_dynamic_batch(script, m
     assert all(batch == expected for batch, expected in paid) and any(b != args.batch_size for b, _ in paid)
     assert len(every_update) == summary["updates"]  # the rest, inside the RL actor's episodes: `batch_size`
     assert every_update.count(args.batch_size) == summary["updates"] - len(paid)
+
+
+# A research change above the ruler: a new optimiser in the learner and a new field in the buffer, patched in from
+# outside both scripts (no edit below the ruler). The checkpoint must find and restore them by itself.
+RESEARCH_CHANGE = '''
+import json, os, sys
+import torch, tyro
+sys.path.insert(0, {root!r})
+import {module} as script
+LEARNER, BUFFER = {learner}, {buffer}
+learners = []
+init, update = LEARNER.__init__, LEARNER.update
+def new_init(self, *args, **kwargs):
+    init(self, *args, **kwargs)
+    self.bonus = torch.nn.Parameter(torch.zeros(3))
+    self.bonus_optimizer = torch.optim.Adam([self.bonus], lr=0.05)
+    learners.append(self)
+def new_update(self, batch_size, *args, **kwargs):
+    update(self, batch_size, *args, **kwargs)
+    loss = (self.bonus - torch.arange(3.0)).pow(2).sum() * (1 + self.buffer.visits.max())
+    self.bonus_optimizer.zero_grad()
+    loss.backward()
+    self.bonus_optimizer.step()
+LEARNER.__init__, LEARNER.update = new_init, new_update
+buffer_init, sample = BUFFER.__init__, BUFFER.sample
+def new_buffer_init(self, capacity, *args, **kwargs):
+    buffer_init(self, capacity, *args, **kwargs)
+    self.visits = torch.zeros(capacity)
+def new_sample(self, batch_size):
+    batch = sample(self, batch_size)
+    self.visits[batch[-1]] += 1
+    return batch
+BUFFER.__init__, BUFFER.sample = new_buffer_init, new_sample
+script.main(tyro.cli(script.Args))
+learner = learners[-1]
+print("extra " + json.dumps({{"bonus": learner.bonus.tolist(), "visits": learner.buffer.visits.tolist(),
+                              "adam": learner.bonus_optimizer.state_dict()["state"][0]["exp_avg"].tolist()}}))
+'''
+
+
+@pytest.mark.parametrize("which", ["state", "pixels"])
+def test_state_added_above_the_ruler_is_checkpointed_and_resumed_bitwise_without_an_edit_below(tmp_path, which):
+    from test_erltd_drq_pixels import TINY_PIXEL_FLAGS
+
+    module, learner, buffer = (("erltd_continuous", "script.EnsembleSAC", "script.ReplayBuffer") if which == "state"
+                               else ("erltd_drq_pixels", "script.EnsembleDrQ", "script.FrameStackReplayBuffer"))
+    driver = tmp_path / "research.py"
+    driver.write_text(RESEARCH_CHANGE.format(root=ROOT, module=module, learner=learner, buffer=buffer))
+    flags = (TINY_FLAGS + ["--checkpoint-freq", "600"] if which == "state"
+             else TINY_PIXEL_FLAGS + ["--checkpoint-freq", "1000"])
+
+    def start(*more):
+        return subprocess.Popen([sys.executable, "-W", "ignore", str(driver), *more],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                                env=dict(os.environ, MUJOCO_GL="egl"))
+
+    def ended(proc):
+        out, err = proc.communicate(timeout=600)
+        assert proc.returncode == 0, err
+        lines = out.splitlines()
+        return (json.loads(next(l for l in lines if l.startswith("summary "))[8:]),
+                json.loads(next(l for l in lines if l.startswith("extra "))[6:]))
+
+    whole_summary, whole_extra = ended(start(*flags, "--log-dir", str(tmp_path / "whole")))
+    killed = start(*flags, "--log-dir", str(tmp_path / "killed"))
+    found = []
+    while not found:
+        found = glob.glob(str(tmp_path / "killed" / "*" / "checkpoint.pt"))
+        assert killed.poll() is None, "the run ended before its first checkpoint"
+        time.sleep(0.01)
+    killed.send_signal(signal.SIGKILL)
+    killed.wait()
+    summary, extra = ended(start("--resume", os.path.dirname(found[0])))
+    assert sum(extra["visits"]) > 0 and extra == whole_extra  # the new optimiser's and buffer field's state came back
+    assert summary["eval_history"] == whole_summary["eval_history"] and summary["updates"] == whole_summary["updates"]
+
+
+@BOTH
+def test_a_field_a_checkpoint_cannot_save_is_one_line_at_the_first_checkpoint(script, monkeypatch, tmp_path):
+    learner = script.EnsembleSAC if script is erl else script.EnsembleDrQ
+    init = learner.__init__
+
+    def with_a_file(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        self.log_file = open(os.devnull)  # no checkpoint can restore an open file
+    monkeypatch.setattr(learner, "__init__", with_a_file)
+    if script is erl:
+        args = tiny_args(log_dir=str(tmp_path), checkpoint_freq=600)
+    else:
+        from test_erltd_drq_pixels import tiny_args as tiny_pixel_args
+        args = tiny_pixel_args(log_dir=str(tmp_path), checkpoint_freq=1000)
+    with pytest.raises(SystemExit) as stop:
+        script.main(args)
+    message = str(stop.value.code)
+    assert "checkpoint: learner.log_file is a TextIOWrapper" in message and "\n" not in message

@@ -19,8 +19,8 @@ INTENDED = {
     # the environment: gymnasium MuJoCo from state against DMC from pixels (action repeat, frame stack, GL)
     "make_env", "start_run", "random_states", "set_random_states", "evaluate_checkpoint", "load_checkpoint",
     "model_state", "main",
-    # what is saved: the frame ring's fields against the state buffer's, the learner's modules
-    "LEARNER_MODULES", "buffer_state", "load_buffer_state",
+    # what is saved: the frame ring's filled frames beside the transitions
+    "FILLED_ROWS",
     # the machinery around the pixel loop: action repeat, buffer bytes, the Q-bias env's longer episodes
     "RunMachinery.__init__", "RunMachinery.evaluate_and_report", "RunMachinery.finish",
     "RunMachinery.generation_boundary", "RunMachinery.models", "RunMachinery.save",
