@@ -230,6 +230,28 @@ def test_the_critic_loss_sums_the_heads_and_the_shifts_as_drq():
     assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
 
 
+def test_the_target_averages_the_bellman_targets_of_every_shift_of_the_next_observation_as_drq():
+    """DrQ's K: each shift of s' gets its own a' and target; the critic regresses on their mean (min backup here, so
+    that no sigma history enters)."""
+    learner = tiny_learner(num_q=2, num_augmentations=3, backup="min")
+    obs, next_obs = (torch.randint(0, 256, (8, 3, 16, 16), dtype=torch.uint8) for _ in range(2))
+    actions, rewards, terminated = torch.rand(8, 2) * 2 - 1, torch.randn(8), (torch.rand(8) < 0.3).float()
+    alpha = learner.log_alpha.detach().exp()
+    torch.manual_seed(3)
+    with torch.no_grad():
+        q_next, log_prob = learner.target_values(next_obs)
+    assert q_next.shape == (3, 2, 8) and log_prob.shape == (3, 8)
+    per_shift = [rewards + learner.args.gamma * (1 - terminated) * (q.min(0).values - alpha * lp)
+                 for q, lp in zip(q_next, log_prob)]
+    seen = []
+    critic_loss = learner.critic_loss
+    learner.critic_loss = lambda o, a, target: seen.append(target) or critic_loss(o, a, target)
+    torch.manual_seed(3)
+    learner.critic_step(obs, actions, rewards, next_obs, terminated, torch.arange(8), None)
+    assert torch.allclose(seen[0], torch.stack(per_shift).mean(0), atol=1e-5)
+    assert not torch.allclose(seen[0], per_shift[0], atol=1e-3)  # the shifts do differ
+
+
 def test_drq_initialisation_is_orthogonal_with_zero_biases_and_delta_orthogonal_convs():
     learner = tiny_learner(num_q=3)
     for name, m in learner.critic.named_modules():
