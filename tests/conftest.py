@@ -60,3 +60,19 @@ def assert_provenance_of_a_resumed_run(run_dir, script, resumed_at):
         assert record["python"] == sys.version.split()[0] and record["threads"] >= 1 and record["cpu"]
         assert len(record["packages_sha256"]) == 64
     assert records[0]["packages_sha256"] == records[1]["packages_sha256"]  # the same venv
+
+
+def kill_after_the_first_checkpoint(proc, log_dir) -> str:
+    """SIGKILL `proc` as soon as a checkpoint.pt exists in one of `log_dir`'s run folders; returns that run folder."""
+    import glob
+    import signal
+    import time
+
+    found = []
+    while not found:
+        found = glob.glob(os.path.join(str(log_dir), "*", "checkpoint.pt"))
+        assert proc.poll() is None, "the run ended before its first checkpoint"
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    return os.path.dirname(found[0])

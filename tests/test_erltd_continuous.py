@@ -19,7 +19,7 @@ import torch.nn.functional as F
 import erltd_continuous as erl
 import erltd_drq_pixels as pixels
 from conftest import (ROOT, assert_one_line_error, assert_provenance_of_a_resumed_run,
-                      assert_resumed_frames_per_second_are_its_own)
+                      assert_resumed_frames_per_second_are_its_own, kill_after_the_first_checkpoint)
 
 # The parts of the method that both scripts implement meet one specification: each script, copied alone, must pass.
 BOTH = pytest.mark.parametrize("script", [erl, pixels], ids=["state", "pixels"])
@@ -156,34 +156,10 @@ def test_a_new_transition_overwriting_an_old_one_starts_with_an_empty_history(sc
     assert buffer.sigma_count[:2].tolist() == [0, 1] and buffer.sigma_history[0].abs().sum().item() == 0.0
 
 
-@BOTH
-def test_an_update_advances_exactly_the_histories_it_sampled(script):
+def small_learner(script, **sizes):
+    """A learner of either script with small networks and ten stored transitions (pixels: 16 x 16 RGB, stack 1)."""
     torch.manual_seed(0)
-    sizes = dict(batch_size=1, num_q=3, critic_hidden=8, critic_layers=1, actor_hidden=8)
-    cpu, rows = torch.device("cpu"), np.random.default_rng(0)
-    if script is pixels:  # 16 x 16 RGB frames, stack 1
-        args = pixels.Args(**sizes, feature_dim=4)
-        buffer = pixels.FrameStackReplayBuffer(20, (3, 16, 16), 1, 2, args.sigma_history_len, cpu, episode_steps=100)
-        frames = lambda: rows.integers(0, 256, (10, 3, 16, 16), dtype=np.uint8)
-        buffer.add(frames(), frames(), rows.uniform(-1, 1, (10, 2)), np.ones(10), np.zeros(10), [True] * 10,
-                   list(range(10)))
-        learner = pixels.EnsembleDrQ((3, 16, 16), 2, -np.ones(2), np.ones(2), args, buffer, cpu)
-    else:
-        args = erl.Args(**sizes)
-        buffer = erl.ReplayBuffer(20, 3, 2, args.sigma_history_len, cpu)
-        buffer.add(rows.normal(size=(10, 3)), rows.normal(size=(10, 3)), rows.uniform(-1, 1, (10, 2)), np.ones(10),
-                   np.zeros(10))
-        learner = erl.EnsembleSAC(3, 2, -np.ones(2), np.ones(2), args, buffer, cpu)
-    learner.update(1)
-    assert int(buffer.sigma_count.sum()) == 1 and int((buffer.sigma_history != 0).sum()) == 1
-
-
-@BOTH
-def test_both_learners_draw_the_redq_subset_in_update_and_hand_it_to_the_critic_step(script):
-    """The twins' update has one shape: sample, draw REDQ's subset, critic_step(..., redq), then the delayed steps."""
-    torch.manual_seed(0)
-    sizes = dict(batch_size=4, num_q=4, backup="redq", redq_subset=2, critic_hidden=8, critic_layers=1,
-                 actor_hidden=8)
+    sizes = dict(critic_hidden=8, critic_layers=1, actor_hidden=8, **sizes)
     cpu, rows = torch.device("cpu"), np.random.default_rng(0)
     if script is pixels:
         args = pixels.Args(**sizes, feature_dim=4)
@@ -191,13 +167,27 @@ def test_both_learners_draw_the_redq_subset_in_update_and_hand_it_to_the_critic_
         frames = lambda: rows.integers(0, 256, (10, 3, 16, 16), dtype=np.uint8)
         buffer.add(frames(), frames(), rows.uniform(-1, 1, (10, 2)), np.ones(10), np.zeros(10), [True] * 10,
                    list(range(10)))
-        learner = pixels.EnsembleDrQ((3, 16, 16), 2, -np.ones(2), np.ones(2), args, buffer, cpu)
-    else:
-        args = erl.Args(**sizes)
-        buffer = erl.ReplayBuffer(20, 3, 2, args.sigma_history_len, cpu)
-        buffer.add(rows.normal(size=(10, 3)), rows.normal(size=(10, 3)), rows.uniform(-1, 1, (10, 2)), np.ones(10),
-                   np.zeros(10))
-        learner = erl.EnsembleSAC(3, 2, -np.ones(2), np.ones(2), args, buffer, cpu)
+        return pixels.EnsembleDrQ((3, 16, 16), 2, -np.ones(2), np.ones(2), args, buffer, cpu)
+    args = erl.Args(**sizes)
+    buffer = erl.ReplayBuffer(20, 3, 2, args.sigma_history_len, cpu)
+    buffer.add(rows.normal(size=(10, 3)), rows.normal(size=(10, 3)), rows.uniform(-1, 1, (10, 2)), np.ones(10),
+               np.zeros(10))
+    return erl.EnsembleSAC(3, 2, -np.ones(2), np.ones(2), args, buffer, cpu)
+
+
+@BOTH
+def test_an_update_advances_exactly_the_histories_it_sampled(script):
+    learner = small_learner(script, batch_size=1, num_q=3)
+    buffer = learner.buffer
+    learner.update(1)
+    assert int(buffer.sigma_count.sum()) == 1 and int((buffer.sigma_history != 0).sum()) == 1
+
+
+@BOTH
+def test_both_learners_draw_the_redq_subset_in_update_and_hand_it_to_the_critic_step(script):
+    """The twins' update has one shape: sample, draw REDQ's subset, critic_step(..., redq), then the delayed steps."""
+    learner = small_learner(script, batch_size=4, num_q=4, backup="redq", redq_subset=2)
+    buffer = learner.buffer
     seen, step = [], learner.critic_step
     learner.critic_step = lambda *inputs: seen.append(inputs[-1]) or step(*inputs)
     learner.update(4)
@@ -1391,15 +1381,8 @@ def test_state_added_above_the_ruler_is_checkpointed_and_resumed_bitwise_without
                 json.loads(next(l for l in lines if l.startswith("extra "))[6:]))
 
     whole_summary, whole_extra = ended(start(*flags, "--log-dir", str(tmp_path / "whole")))
-    killed = start(*flags, "--log-dir", str(tmp_path / "killed"))
-    found = []
-    while not found:
-        found = glob.glob(str(tmp_path / "killed" / "*" / "checkpoint.pt"))
-        assert killed.poll() is None, "the run ended before its first checkpoint"
-        time.sleep(0.01)
-    killed.send_signal(signal.SIGKILL)
-    killed.wait()
-    summary, extra = ended(start("--resume", os.path.dirname(found[0])))
+    run_dir = kill_after_the_first_checkpoint(start(*flags, "--log-dir", str(tmp_path / "killed")), tmp_path / "killed")
+    summary, extra = ended(start("--resume", run_dir))
     assert sum(extra["visits"]) > 0 and extra == whole_extra  # the new optimiser's and buffer field's state came back
     assert summary["eval_history"] == whole_summary["eval_history"] and summary["updates"] == whole_summary["updates"]
 

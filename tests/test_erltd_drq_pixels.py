@@ -17,7 +17,7 @@ import torch.nn.functional as F
 pytest.importorskip("dm_control")
 import erltd_drq_pixels as pixels  # noqa: E402
 from conftest import (ROOT, assert_one_line_error, assert_provenance_of_a_resumed_run,  # noqa: E402
-                      assert_resumed_frames_per_second_are_its_own)
+                      assert_resumed_frames_per_second_are_its_own, kill_after_the_first_checkpoint)
 
 
 def test_random_shift_moves_each_sample_by_whole_pixels_within_4_and_differently():
@@ -378,15 +378,9 @@ def test_a_pixel_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_
     assert "checkpoint at frame " in out and " bytes)" in out  # the checkpoint's size is printed
     reference = summary_line(out)
     killed = pixel_script(*TINY_PIXEL_FLAGS, "--checkpoint-freq", "1000", "--log-dir", str(tmp_path / "killed"))
-    found = []
-    while not found:
-        found = glob.glob(str(tmp_path / "killed" / "*" / "checkpoint.pt"))
-        assert killed.poll() is None, "the run ended before its first checkpoint"
-        time.sleep(0.01)
-    killed.send_signal(signal.SIGKILL)
-    killed.wait()
-    resumed_at = torch.load(found[0], weights_only=True)["loop"]["frames"]
-    resumed = pixel_script("--resume", os.path.dirname(found[0]))
+    run_dir = kill_after_the_first_checkpoint(killed, tmp_path / "killed")
+    resumed_at = torch.load(os.path.join(run_dir, "checkpoint.pt"), weights_only=True)["loop"]["frames"]
+    resumed = pixel_script("--resume", run_dir)
     out, err = resumed.communicate(timeout=600)
     assert resumed.returncode == 0, err
     summary = summary_line(out)
@@ -395,8 +389,8 @@ def test_a_pixel_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_
     theirs = torch.load(reference["model_path"], weights_only=True)
     for part in ("rl_actor", "critic", "population"):
         assert all(torch.equal(mine[part][k], theirs[part][k]) for k in theirs[part]), part
-    assert_resumed_frames_per_second_are_its_own(os.path.dirname(found[0]), resumed_at)
-    assert_provenance_of_a_resumed_run(os.path.dirname(found[0]), "erltd_drq_pixels.py", resumed_at)
+    assert_resumed_frames_per_second_are_its_own(run_dir, resumed_at)
+    assert_provenance_of_a_resumed_run(run_dir, "erltd_drq_pixels.py", resumed_at)
 
 
 def test_sigterm_checkpoints_a_pixel_run_in_one_line(tmp_path):
