@@ -1554,8 +1554,10 @@ def provenance(device) -> dict:
     with open(os.path.abspath(__file__), "rb") as f:
         script_sha256 = hashlib.sha256(f.read()).hexdigest()
     frozen = sorted({f"{d.metadata['Name']}=={d.version}" for d in metadata.distributions()}, key=str.lower)
-    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")),
-               None) if os.path.isfile("/proc/cpuinfo") else None
+    cpu = None
+    if os.path.isfile("/proc/cpuinfo"):
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), None)
     return {"commit": commit, "dirty": None if commit is None else bool(git("status", "--porcelain",
                                                                          "--untracked-files=no")),
             "script": os.path.basename(__file__), "script_sha256": script_sha256, "python": platform.python_version(),
