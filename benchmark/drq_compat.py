@@ -34,9 +34,10 @@ line, the first thing their loop does at an episode's end, before its dump and e
 frames, on SIGINT/SIGTERM (then it exits 128 + signal) and at the end, `<work-dir>/checkpoint.pt` holds the agent
 (actor, critics, log alpha, the three Adam states), the replay buffer's filled part, the environment (physics,
 the task's RandomState, dm_control's step count, the TimeLimit's, the frame stack, the spaces' generators), the
-torch, numpy and Python generators and `step`. `--resume` rebuilds their Workspace with the same config, restores
-all of it and re-enters `run()`, which starts with an episode's end, exactly where the checkpoint was taken: the
-run goes on bitwise as if never stopped (tested).
+torch, numpy and Python generators, `step`, and run()'s episode count and last episode's reward (columns of their
+logs). `--resume` rebuilds their Workspace with the same config, restores all of it and re-enters `run()`, which
+starts with an episode's end, exactly where the checkpoint was taken: the run and their CSV logs go on bitwise as
+if never stopped (tested).
 """
 import argparse
 import os
@@ -45,6 +46,8 @@ import signal
 import sys
 import time
 import types
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # as our pixel script: software rendering without a display
 
 CONFIG_OVERRIDES = ("env", "action_repeat", "num_train_steps", "batch_size", "device", "seed", "eval_frequency",
                     "num_eval_episodes")
@@ -121,6 +124,7 @@ class TimeLimit:
 
     def __init__(self, env, max_episode_steps):
         self.env, self._max_episode_steps, self._elapsed_steps = env, max_episode_steps, None
+        self._episode_reward = None  # their run()'s sum, the same adds: a checkpoint keeps what run() cannot
 
     def __getattr__(self, name):
         if name.startswith("_"):
@@ -131,13 +135,14 @@ class TimeLimit:
         assert self._elapsed_steps is not None, "Cannot call env.step() before calling reset()"
         obs, reward, done, info = self.env.step(action)
         self._elapsed_steps += 1
+        self._episode_reward += reward
         if self._elapsed_steps >= self._max_episode_steps:
             info["TimeLimit.truncated"] = not done
             done = True
         return obs, reward, done, info
 
     def reset(self, **kwargs):
-        self._elapsed_steps = 0
+        self._elapsed_steps, self._episode_reward = 0, 0
         return self.env.reset(**kwargs)
 
 
@@ -250,6 +255,7 @@ def env_state(env):
     spaces = (wrapper._true_action_space, wrapper._norm_action_space, wrapper._observation_space)
     return {"physics": dm.physics.get_state().copy(), "task_random": dm.task.random.get_state(),
             "step_count": dm._step_count, "reset_next_step": dm._reset_next_step, "elapsed": limit._elapsed_steps,
+            "episode_reward": limit._episode_reward,
             "frames": [f.copy() for f in env._frames], "spaces": [s.np_random.bit_generator.state for s in spaces]}
 
 
@@ -260,6 +266,7 @@ def set_env_state(env, state):
     dm.task.random.set_state(state["task_random"])
     dm._step_count, dm._reset_next_step, limit._elapsed_steps = (state["step_count"], state["reset_next_step"],
                                                                  state["elapsed"])
+    limit._episode_reward = state.get("episode_reward")
     env._frames.clear()
     env._frames.extend(state["frames"])
     spaces = (wrapper._true_action_space, wrapper._norm_action_space, wrapper._observation_space)
@@ -335,8 +342,12 @@ def keep_their_logs(work_dir, frame):
             if table:
                 step = table[0].index("step")
                 rows[name] = [table[0]] + [row for row in table[1:] if float(row[step]) < frame]
-    if os.path.isdir(os.path.join(work_dir, "tb")):
-        os.replace(os.path.join(work_dir, "tb"), os.path.join(work_dir, f"tb-until-frame-{frame}"))
+    tb, kept = os.path.join(work_dir, "tb"), os.path.join(work_dir, f"tb-until-frame-{frame}")
+    if os.path.isdir(tb):  # `kept` exists where a resume from this frame failed: its files join the earlier ones
+        os.makedirs(kept, exist_ok=True)
+        for name in os.listdir(tb):
+            os.replace(os.path.join(tb, name), os.path.join(kept, name))
+        os.rmdir(tb)
     return rows
 
 
@@ -401,11 +412,20 @@ class Driver:
         self.run_name = state["run_name"]
         self.start = (workspace.step, time.time())
         self.stop = stop
+        # run()'s own counters restart at 0 when it is re-entered: their logs get the checkpoint's instead
+        loop = state.get("loop", {"episode": 0, "episode_reward": None})
+        self.episodes_before, self.reward_before = loop["episode"], loop["episode_reward"]
+        self.episode = self.episodes_before
         their_log = workspace.logger.log
 
         def log(key, value, step, n=1, log_frequency=1):
             if key == "train/duration":  # their loop at an episode's end: the one point where run() can restart
                 self.episode_start(step)
+            if key in ("train/episode", "eval/episode"):
+                value += self.episodes_before
+                self.episode = value
+            if key == "train/episode_reward" and self.reward_before is not None:
+                value, self.reward_before = self.reward_before, None
             their_log(key, value, step, n, log_frequency)
             if key == "eval/episode_reward":
                 self.write_eval(float(value), step)
@@ -432,7 +452,8 @@ class Driver:
     def save(self):
         from omegaconf import OmegaConf
 
-        state = {**workspace_state(self.workspace), "next_checkpoint": self.next_checkpoint,
+        loop = {"episode": self.episode, "episode_reward": self.workspace.env.env._episode_reward}
+        state = {**workspace_state(self.workspace), "next_checkpoint": self.next_checkpoint, "loop": loop,
                  "run_name": self.run_name, "cfg": OmegaConf.to_container(self.workspace.cfg, resolve=False),
                  "meters": meters_state(self.workspace.logger)}
         temporary = self.checkpoint_path + ".tmp"

@@ -254,10 +254,12 @@ STAND_IN = {
                             self.logger.log('train/duration', 0.0, self.step)
                             self.logger.dump(self.step)
                         if self.step % self.cfg.eval_frequency == 0:
+                            self.logger.log('eval/episode', episode, self.step)
                             self.evaluate()
                         self.logger.log('train/episode_reward', episode_reward, self.step)
                         obs, done, episode_reward, episode_step = self.env.reset(), False, 0, 0
                         episode += 1
+                        self.logger.log('train/episode', episode, self.step)
                     if self.step < self.cfg.num_seed_steps:
                         action = self.env.action_space.sample()
                     else:
@@ -286,15 +288,16 @@ def stand_in_checkout(tmp_path):
     return folder
 
 
-def compat(checkout, workdir, *flags, background=False):
+def compat(checkout, workdir, *flags, background=False, env=None):
     """drq_compat.py in a subprocess (their modules are imported into sys.modules: one process per run)."""
     cmd = [sys.executable, "-W", "ignore", os.path.join(ROOT, "benchmark", "drq_compat.py"), "--drq-dir",
            str(checkout), "--env-id", "cartpole-swingup", "--action-repeat", "50", "--eval-freq", "1000",
            "--eval-episodes", "1", "--batch-size", "8", "--checkpoint-freq", "1000", *flags]
     os.makedirs(workdir, exist_ok=True)
     if background:
-        return subprocess.Popen(cmd, cwd=workdir, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    result = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, timeout=300)
+        return subprocess.Popen(cmd, cwd=workdir, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                env=env)
+    result = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, timeout=300, env=env)
     assert result.returncode == 0, result.stdout + result.stderr
     return result.stdout
 
@@ -307,6 +310,10 @@ def eval_returns(workdir):
     events = EventAccumulator(runs[0])
     events.Reload()
     return os.path.basename(runs[0]), [(s.step, s.value) for s in events.Scalars("eval/return")]
+
+
+def their_log(workdir, name):
+    return open(os.path.join(workdir, "drq_workspace", name)).read().splitlines()
 
 
 def digest(stdout):
@@ -340,11 +347,34 @@ def test_a_killed_run_resumes_bitwise_and_a_finished_one_extends(stand_in_checko
     resumed = compat(stand_in_checkout, tmp_path / "killed", "--total-timesteps", "4000", "--resume")
     assert "resumed" in resumed and digest(resumed) == digest(whole)
     assert eval_returns(tmp_path / "killed")[1] == whole_points
-    train_rows = open(tmp_path / "killed" / "drq_workspace" / "eval.csv").read().splitlines()
-    assert [row.split(",")[-1] for row in train_rows[1:]] == ["0", "1000", "2000", "3000", "4000"]
+    for name in ("train.csv", "eval.csv"):  # their logs too, episode counts and the first reward after the restart
+        assert their_log(tmp_path / "killed", name) == their_log(tmp_path / "whole", name), name
+    assert [row.split(",")[-1] for row in their_log(tmp_path / "killed", "eval.csv")[1:]] == [
+        "0", "1000", "2000", "3000", "4000"]
     compat(stand_in_checkout, tmp_path / "short", "--total-timesteps", "2000")
     extended = compat(stand_in_checkout, tmp_path / "short", "--total-timesteps", "4000", "--resume")
     assert digest(extended) == digest(whole) and eval_returns(tmp_path / "short")[1] == whole_points
+    for name in ("train.csv", "eval.csv"):
+        assert their_log(tmp_path / "short", name) == their_log(tmp_path / "whole", name), name
+
+
+def test_it_renders_where_mujoco_gl_is_unset_as_our_pixel_script_does(stand_in_checkout, tmp_path):
+    unset = {key: value for key, value in os.environ.items() if key != "MUJOCO_GL"}
+    out = compat(stand_in_checkout, tmp_path / "a", "--total-timesteps", "1000", env=unset)
+    assert "finished" in out
+
+
+def test_a_failed_resume_can_be_resumed_again_keeping_their_tensorboard_files(tmp_path):
+    work = tmp_path / "drq_workspace"
+    (work / "tb").mkdir(parents=True)
+    (work / "tb" / "events.before").write_text("a")
+    (work / "eval.csv").write_text("episode,episode_reward,step\n0,1.5,0\n1,2.5,1000\n2,3.5,2000\n")
+    rows = drq_compat.keep_their_logs(str(work), 2000)
+    (work / "tb").mkdir()  # the resumed run's logger, which then failed (a missing OpenGL, say)
+    (work / "tb" / "events.failed").write_text("b")
+    assert drq_compat.keep_their_logs(str(work), 2000) == rows
+    assert sorted(os.listdir(work / "tb-until-frame-2000")) == ["events.before", "events.failed"]
+    assert rows["eval"] == [["episode", "episode_reward", "step"], ["0", "1.5", "0"], ["1", "2.5", "1000"]]
 
 
 def test_a_signal_checkpoints_at_the_next_episode_start_and_exits(stand_in_checkout, tmp_path):
@@ -419,3 +449,12 @@ def test_their_real_code_runs_tiny_and_resumes_bitwise(tmp_path):
     extended = real(tmp_path / "short", "--total-timesteps", "3000", "--resume")
     assert digest(extended) == digest(whole)
     assert eval_returns(tmp_path / "short")[1] == eval_returns(tmp_path / "whole")[1]
+    assert their_log(tmp_path / "short", "eval.csv") == their_log(tmp_path / "whole", "eval.csv")
+    assert without_durations(tmp_path / "short") == without_durations(tmp_path / "whole")
+
+
+def without_durations(workdir):
+    """Their train.csv less its wall-clock column."""
+    table = [row.split(",") for row in their_log(workdir, "train.csv")]
+    column = table[0].index("duration")
+    return [row[:column] + row[column + 1:] for row in table]
