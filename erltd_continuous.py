@@ -404,14 +404,17 @@ class EnsembleSAC:
         self.log_alpha = torch.tensor(math.log(args.alpha_init), device=device, requires_grad=True)
         self.target_entropy = -float(act_dim)
         fused = dict(fused=True) if device.type in ("cpu", "cuda") else {}
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.policy_lr, **fused)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.q_lr, **fused)
-        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=args.alpha_lr, **fused)
+        adam = dict(foreach=True, capturable=device.type == "cuda") if args.compile else fused  # compile traces foreach
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=args.policy_lr, **adam)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=args.q_lr, **adam)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=args.alpha_lr, **adam)
         self.online = list(self.actor.parameters()) + list(self.critic.parameters())
         self.targets = list(self.actor_target.parameters()) + list(self.critic_target.parameters())
         self.num_updates = 0
         self.stats: dict = {}  # every update's statistics since the last take_update_stats, on the device
         self.act_dim = act_dim
+        if args.compile:  # as LeanRL: the two steps below through torch.compile, their eager code unchanged
+            self.critic_step, self.actor_and_alpha_step = map(compiled, (self.critic_step, self.actor_and_alpha_step))
 
     def target_values(self, next_obs, noise=None):
         """Q_k(s', a') of the target critics [K, batch], a' ~ pi_target(s') (--next-action-actor), and log pi(a'|s')."""
@@ -790,8 +793,6 @@ def main(args: Args) -> dict:
 
     buffer = ReplayBuffer(args.buffer_size, obs_dim, act_dim, args.sigma_history_len, device)  # Alg. 1 l.5
     sac = EnsembleSAC(obs_dim, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
-    if args.compile:
-        compile_learner(sac)  # below the ruler: the same two steps through torch.compile
     population, distill_optimizer = None, None
     if args.pop_size:  # Alg. 1 l.4
         population = Actor(args.pop_size, obs_dim, act_dim, args.actor_hidden, low, high, args.actor_log_std,
@@ -900,23 +901,17 @@ def fail(message: str) -> None:
     sys.exit(f"{os.path.basename(sys.argv[0]) or 'erltd'}: error: {message}")
 
 
-def compile_learner(sac: EnsembleSAC) -> None:
-    """--compile, as LeanRL: the learner's two steps, its eager code unchanged, through torch.compile. One graph serves
-    every batch size (dynamic=True: the dynamic batch grows with the buffer); on CUDA it is replayed as CUDA graphs
-    (one recorded per batch size), whose outputs are copied out before the next replay overwrites them."""
-    cuda = sac.buffer.device.type == "cuda"
-    for name in ("actor_optimizer", "critic_optimizer", "alpha_optimizer"):  # compiled Adam traces foreach, not fused
-        eager = getattr(sac, name)
-        setattr(sac, name, torch.optim.Adam(eager.param_groups[0]["params"], lr=eager.defaults["lr"], foreach=True,
-                                            capturable=cuda))
-    mode = "reduce-overhead" if cuda else None
-    for name in ("critic_step", "actor_and_alpha_step"):
-        compiled = torch.compile(getattr(sac, name), mode=mode, dynamic=True)
+def compiled(step):
+    """--compile: a learner's step through torch.compile. One graph serves every batch size (dynamic=True: the
+    dynamic batch grows with the buffer); on CUDA it is replayed as CUDA graphs (one recorded per batch size), whose
+    outputs are copied out before the next replay overwrites them."""
+    cuda = step.__self__.buffer.device.type == "cuda"
+    graph = torch.compile(step, mode="reduce-overhead" if cuda else None, dynamic=True)
 
-        def step(*inputs, compiled=compiled) -> dict:
-            torch.compiler.cudagraph_mark_step_begin()
-            return {key: value.clone() for key, value in compiled(*inputs).items()}
-        setattr(sac, name, step)
+    def run(*inputs) -> dict:
+        torch.compiler.cudagraph_mark_step_begin()
+        return {key: value.clone() for key, value in graph(*inputs).items()}
+    return run
 
 
 def make_env(env_id: str, seed: int, video_dir: Optional[str] = None) -> gym.Env:

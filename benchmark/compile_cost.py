@@ -36,7 +36,7 @@ def learner(compile_: bool, obs_dim=11, act_dim=3, filled=50_000, erl=erl):
     buffer.add(rng.normal(size=(filled, obs_dim)), rng.normal(size=(filled, obs_dim)),
                rng.uniform(-1, 1, (filled, act_dim)), rng.normal(size=filled), np.zeros(filled))
     sac = erl.EnsembleSAC(obs_dim, act_dim, -np.ones(act_dim), np.ones(act_dim), args, buffer, torch.device("cpu"))
-    if compile_ and hasattr(erl, "compile_learner"):  # older checkouts compiled inside EnsembleSAC
+    if compile_ and hasattr(erl, "compile_learner"):  # checkouts before 2026-12-17 compiled from below the ruler
         erl.compile_learner(sac)
     return sac
 

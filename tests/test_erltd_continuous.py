@@ -799,14 +799,13 @@ def one_update(sac, batch, next_noise, actor_noise):
     return {k: v.item() for k, v in stats.items()}
 
 
-def twin_learners(**overrides):
+def seeded_learner(**overrides):
     np.random.seed(0)
-    return sac_setup(**overrides), (np.random.seed(0), sac_setup(**overrides))[1]
+    return sac_setup(**overrides)
 
 
 def test_a_compiled_update_equals_an_eager_update_on_the_same_batch_and_one_graph_serves_every_batch_size():
-    eager, compiled = twin_learners()
-    erl.compile_learner(compiled)
+    eager, compiled = seeded_learner(), seeded_learner(compile=True)
     batches = [torch.tensor([1, 2, 3, 5, 8, 8, 13, 21, 34]), torch.arange(30, 50)]  # 8 twice: its ring advances once
     for n, idx in enumerate(batches):
         stats_eager = one_update(eager, *batch_and_noise(eager, idx))
