@@ -22,6 +22,9 @@ folder of benchmark/run.py whose TensorBoard run is missing falls back to the ev
 (eval/return, eval/rl_return and eval/elite_return only; no frames/s).
 A seed's value at a frame count is its curve linearly interpolated there (evaluations land on the first frame at or
 past each multiple of --eval-freq, a few frames late when the population steps together).
+--published CSV (columns env,label,frames,mean,std,seeds,source; benchmark/drq_published.py writes one) adds
+published curves that were not run here: a dashed line each on its env's panel, and a table of their means at the
+chosen frame counts (interpolated inside their frames only), with their sources.
 """
 import argparse
 import json
@@ -320,7 +323,37 @@ def plot_aggregates(aggregates, path, reference):
     plt.close(fig)
 
 
-def plot_curves(groups, path, tag):
+def read_published(paths):
+    """{(env, label): {"steps", "values", "std", "seeds", "source"}} from --published CSVs, frames ascending."""
+    import csv
+
+    out = defaultdict(list)
+    for path in paths:
+        with open(path, newline="") as f:
+            for row in csv.DictReader(f):
+                out[(row["env"], row["label"])].append(row)
+    return {key: {"steps": np.array([int(r["frames"]) for r in rows]),
+                  "values": np.array([float(r["mean"]) for r in rows]),
+                  "std": np.array([float(r["std"]) for r in rows]), "seeds": int(rows[0]["seeds"]),
+                  "source": rows[0]["source"]}
+            for key, rows in ((key, sorted(rows, key=lambda r: int(r["frames"]))) for key, rows in out.items())}
+
+
+def published_table(published, frames, digits=1):
+    """Their means (± their std) at the frame counts, interpolated between their points, never beyond them."""
+    lines = ["Published, not run here (mean ± std over their seeds, interpolated between their frames)", "",
+             "| env | published | seeds | " + " | ".join(f"{f:,} frames" for f in frames) + " |",
+             "|-|-|-|" + "-|" * len(frames)]
+    for (env, label), ref in sorted(published.items()):
+        cells = [f"{np.interp(f, ref['steps'], ref['values']):.{digits}f} ± "
+                 f"{np.interp(f, ref['steps'], ref['std']):.{digits}f}"
+                 if ref["steps"][0] <= f <= ref["steps"][-1] else "—" for f in frames]
+        lines.append(f"| {env} | {label} | {ref['seeds']} | " + " | ".join(cells) + " |")
+    return lines + [""] + [f"- {label}: {source}" for label, source in
+                           sorted({(label, ref["source"]) for (_, label), ref in published.items()})]
+
+
+def plot_curves(groups, path, tag, published=None):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -339,6 +372,9 @@ def plot_curves(groups, path, tag):
             mean, std = np.nanmean(curves, 0), np.nanstd(curves, 0)
             ax.plot(grid, mean, label=f"{variant} (n={len(members)} seeds)")
             ax.fill_between(grid, mean - std, mean + std, alpha=0.25)
+        for (e, label), ref in sorted((published or {}).items()):
+            if e == env:
+                ax.plot(ref["steps"], ref["values"], "--o", markersize=3, label=f"{label} (published)")
         ax.set_title(env)
         ax.set_xlabel("frames")
         ax.set_ylabel(tag)
@@ -364,7 +400,15 @@ def main(argv=None):
                         help="add frames/s from FRAME on (e.g. the learning phase), from the --tag points' event times")
     parser.add_argument("--per-seed", action="store_true",
                         help="add a table of each seed's values and frames/s below the mean +/- std ones")
+    parser.add_argument("--published", action="append", default=[], metavar="CSV",
+                        help="published curves to draw and tabulate beside the runs (env,label,frames,mean,std,"
+                             "seeds,source)")
     args = parser.parse_args(argv)
+    try:
+        published = read_published(args.published)
+    except (OSError, KeyError, ValueError) as error:
+        parser.error(f"--published: {type(error).__name__}: {error} (a CSV with columns "
+                     f"env,label,frames,mean,std,seeds,source)")
     out = args.out or args.folders[0]
     groups, skipped = collect(args.folders, args.tag, args.frames, args.window)
     for path, reason in skipped:
@@ -374,11 +418,12 @@ def main(argv=None):
         return 1
     warnings = provenance_warnings(groups)  # printed and written with the table
     os.makedirs(out, exist_ok=True)
-    plot_curves(groups, os.path.join(out, "curves.png"), args.tag)
+    plot_curves(groups, os.path.join(out, "curves.png"), args.tag, published)
     per_seed = [""] + seed_table(groups, args.frames, args.tag, args.window, args.digits,
                                  args.learning_from) if args.per_seed else []
-    text = "\n".join(score_table(groups, args.frames, args.tag, args.window, args.digits) + [""]
-                     + speed_table(groups, args.learning_from) + per_seed
+    text = "\n".join(score_table(groups, args.frames, args.tag, args.window, args.digits)
+                     + ([""] + published_table(published, args.frames, args.digits) if published else [])
+                     + [""] + speed_table(groups, args.learning_from) + per_seed
                      + ([""] + ["Skipped:"] + [f"- {p}: {r}" for p, r in skipped] if skipped else [])
                      + ([""] + warnings if warnings else []))
     with open(os.path.join(out, "table.md"), "w") as f:

@@ -193,6 +193,52 @@ def test_report_warns_once_per_kind_when_a_tables_runs_mix_provenance(tmp_path, 
     assert "\n".join(lines) in (tmp_path / "table.md").read_text()
 
 
+def test_published_references_are_drawn_and_tabulated_inside_their_frames_only(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    for seed in (1, 2):
+        write_run(runs, "cartpole-swingup", "sac", seed, [(0, 10.0), (1000, 20.0 * seed), (2000, 30.0)])
+    write_run(runs, "Hopper-v4", "sac", 1, [(0, 1.0), (2000, 2.0)])
+    published = tmp_path / "published.csv"
+    published.write_text("env,label,frames,mean,std,seeds,source\n"
+                         "cartpole-swingup,DrQ data,0,0,2,10,their data csv\n"
+                         "cartpole-swingup,DrQ data,1600,160,18,10,their data csv\n"
+                         "cartpole-swingup,paper,2000,789,13,10,paper Table 1\n")
+    assert report.main([str(runs), "--frames", "800", "2000", "--published", str(published), "--reps", "10"]) == 0
+    table = open(runs / "table.md").read()
+    assert "| cartpole-swingup | DrQ data | 10 | 80.0 ± 10.0 | — |" in table  # halfway; past its last frame: none
+    assert "| cartpole-swingup | paper | 10 | — | 789.0 ± 13.0 |" in table
+    assert "- DrQ data: their data csv" in table and "- paper: paper Table 1" in table
+    assert "| cartpole-swingup | sac | 2 |" in table  # the runs' own rows are still there
+    png = open(runs / "curves.png", "rb").read()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    bad = tmp_path / "bad.csv"
+    bad.write_text("env,frames\ncartpole-swingup,0\n")
+    with pytest.raises(SystemExit):
+        report.main([str(runs), "--published", str(bad)])
+    assert "--published: KeyError" in capsys.readouterr().err
+
+
+def test_drq_published_keeps_the_frames_all_their_seeds_reached_and_the_papers_entries(tmp_path):
+    import drq_published
+
+    (tmp_path / "drq" / "data").mkdir(parents=True)
+    (tmp_path / "drq" / "data" / "dmc_planet_bench.csv").write_text(
+        "step,episode,episode_reward,env,seed,agent\n0,0,10,cartpole_swingup,1,DrQ\n0,0,20,cartpole_swingup,2,DrQ\n"
+        "16000,16,100,cartpole_swingup,1,DrQ\n16000,16,300,cartpole_swingup,2,DrQ\n"
+        "32000,32,400,cartpole_swingup,1,DrQ\n"  # seed 2 never reached 32000: the point is left out
+        "16000,16,999,cartpole_swingup,1,CURL\n16000,16,999,walker_walk,1,DrQ\n")
+    out = tmp_path / "published.csv"
+    assert drq_published.main(["--drq-dir", str(tmp_path / "drq"), "--out", str(out)]) == 0
+    tables = report.read_published([str(out)])
+    drq = tables[("cartpole-swingup", "DrQ, their data")]
+    assert drq["steps"].tolist() == [0, 16000] and drq["values"].tolist() == [15.0, 200.0]
+    assert drq["std"].tolist() == [5.0, 100.0] and drq["seeds"] == 2
+    paper = tables[("cartpole-swingup", "ERL-TD (DrQ), paper Table 1")]
+    assert paper["steps"].tolist() == [100_000] and paper["values"].tolist() == [789.0] and paper["seeds"] == 10
+    with pytest.raises(SystemExit):
+        drq_published.main(["--drq-dir", str(tmp_path), "--out", str(out)])
+
+
 def test_report_without_runs_fails_clearly(tmp_path, capsys):
     assert report.main([str(tmp_path)]) == 1
     assert "no usable runs" in capsys.readouterr().err
