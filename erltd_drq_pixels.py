@@ -1663,7 +1663,8 @@ class RunMachinery:
         os.makedirs(run.dir, exist_ok=True)
         record_provenance(run.dir, device, state.frames if run.ckpt is not None else None)
         self.tracking = start_tracking(args, run.name, run.dir)
-        self.writer = SummaryWriter(run.dir, purge_step=state.frames if run.ckpt is not None else None)  # no duplicates
+        # a resume drops what the stopped process logged after its checkpoint (steps past its frame), no more
+        self.writer = SummaryWriter(run.dir, purge_step=state.frames + 1 if run.ckpt is not None else None)
         if run.ckpt is None:
             self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(
                 f"|{k}|{v}|" for k, v in vars(args).items()))

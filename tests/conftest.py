@@ -38,6 +38,23 @@ def assert_resumed_frames_per_second_are_its_own(run_dir, resumed_at):
         assert step > resumed_at and sps <= 1.2 * (step - resumed_at) / (wall_time - opened) + 1, (step, sps)
 
 
+def assert_scalars_as_uninterrupted(run_dir, whole_dir, resumed_at):
+    """Every TensorBoard scalar of a resumed run, the ones logged at the checkpoint's own frame included, is the
+    uninterrupted run's (step and value), wall-clock rates aside."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    def scalars(folder):
+        events = EventAccumulator(folder, size_guidance={"scalars": 0})
+        events.Reload()
+        return {tag: [(e.step, e.value) for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]
+                if tag != "charts/SPS"}
+    mine, theirs = scalars(run_dir), scalars(whole_dir)
+    assert any(step == resumed_at for points in theirs.values() for step, _ in points)  # the case that can break
+    assert mine.keys() == theirs.keys()
+    for tag in theirs:
+        assert mine[tag] == theirs[tag], tag
+
+
 def assert_provenance_of_a_resumed_run(run_dir, script, resumed_at):
     """provenance.json: one record for the start and one for the resume, each with this checkout's commit, the
     script's digest, the installed versions and a digest of every installed package."""

@@ -19,7 +19,8 @@ import torch.nn.functional as F
 import erltd_continuous as erl
 import erltd_drq_pixels as pixels
 from conftest import (ROOT, assert_one_line_error, assert_provenance_of_a_resumed_run,
-                      assert_resumed_frames_per_second_are_its_own, kill_after_the_first_checkpoint)
+                      assert_resumed_frames_per_second_are_its_own, assert_scalars_as_uninterrupted,
+                      kill_after_the_first_checkpoint)
 
 # The parts of the method that both scripts implement meet one specification: each script, copied alone, must pass.
 BOTH = pytest.mark.parametrize("script", [erl, pixels], ids=["state", "pixels"])
@@ -1108,6 +1109,7 @@ def test_a_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_as_the
     events.Reload()
     steps = [e.step for e in events.Scalars("eval/return")]
     assert steps == sorted(set(steps)) == [h["frames"] for h in reference["eval_history"]]
+    assert_scalars_as_uninterrupted(run_dir, glob.glob(str(tmp_path / "whole" / "*"))[0], resumed_at)
     assert_resumed_frames_per_second_are_its_own(run_dir, resumed_at)
     assert_provenance_of_a_resumed_run(run_dir, "erltd_continuous.py", resumed_at)
 

@@ -17,7 +17,8 @@ import torch.nn.functional as F
 pytest.importorskip("dm_control")
 import erltd_drq_pixels as pixels  # noqa: E402
 from conftest import (ROOT, assert_one_line_error, assert_provenance_of_a_resumed_run,  # noqa: E402
-                      assert_resumed_frames_per_second_are_its_own, kill_after_the_first_checkpoint)
+                      assert_resumed_frames_per_second_are_its_own, assert_scalars_as_uninterrupted,
+                      kill_after_the_first_checkpoint)
 
 
 def test_random_shift_moves_each_sample_by_whole_pixels_within_4_and_differently():
@@ -389,6 +390,7 @@ def test_a_pixel_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_
     theirs = torch.load(reference["model_path"], weights_only=True)
     for part in ("rl_actor", "critic", "population"):
         assert all(torch.equal(mine[part][k], theirs[part][k]) for k in theirs[part]), part
+    assert_scalars_as_uninterrupted(run_dir, glob.glob(str(tmp_path / "whole" / "*"))[0], resumed_at)
     assert_resumed_frames_per_second_are_its_own(run_dir, resumed_at)
     assert_provenance_of_a_resumed_run(run_dir, "erltd_drq_pixels.py", resumed_at)
 
