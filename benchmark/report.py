@@ -19,7 +19,9 @@ Finds every TensorBoard run below the given folders (any depth; a run's name is 
                aggregate covers (needs `pip install rliable`; skipped without it).
 Runs without events, without the tag, or too short for a frame count are listed as skipped, with the reason. A job
 folder of benchmark/run.py whose TensorBoard run is missing falls back to the evaluation history of its done.json
-(eval/return, eval/rl_return and eval/elite_return only; no frames/s).
+(eval/return, eval/rl_return and eval/elite_return only; no frames/s); where both are there, an evaluation in
+done.json that the TensorBoard run lacks is put back and named under the table (a resume before be40596 purged
+the scalars logged at its checkpoint's frame).
 A seed's value at a frame count is its curve linearly interpolated there (evaluations land on the first frame at or
 past each multiple of --eval-freq, a few frames late when the population steps together).
 --published CSV (columns env,label,frames,mean,std,seeds,source; benchmark/drq_published.py writes one) adds
@@ -97,6 +99,25 @@ def load_scalars(path, tags):
                        for field in ("step", "value", "wall_time")) for tag in tags if tag in available}
 
 
+def restore_from_done(run, scalars, tag):
+    """Evaluations that a job's done.json (<job>/runs/<run>: the run's own summary) holds and its TensorBoard run
+    lacks are put back, and the run notes how many: a resume before 2026-12-17 (be40596) purged the scalars logged at
+    its checkpoint's frame, evaluations included."""
+    done = os.path.join(os.path.dirname(os.path.dirname(run["path"])), "done.json")
+    if tag not in scalars or tag not in HISTORY_KEYS or not os.path.isfile(done):
+        return
+    with open(done) as f:
+        history = json.load(f).get("eval_history") or []
+    steps, values, wall_times = scalars[tag]
+    missing = [(r["frames"], r[HISTORY_KEYS[tag]]) for r in history
+               if HISTORY_KEYS[tag] in r and r["frames"] not in set(steps.tolist())]
+    if missing:
+        scalars[tag] = (np.concatenate([steps, [m[0] for m in missing]]),
+                        np.concatenate([values, [m[1] for m in missing]]),
+                        None if wall_times is None else np.concatenate([wall_times, [np.nan] * len(missing)]))
+        run["restored"] = [m[0] for m in missing]
+
+
 def collect(folders, tag, frames, window=0):
     """Load the runs; returns ({(env, variant): [run, ...]}, skipped [(path, reason)])."""
     runs, skipped = find_runs(folders)
@@ -104,6 +125,8 @@ def collect(folders, tag, frames, window=0):
     for run in runs:
         scalars = (history_scalars(run["eval_history"], [tag]) if "eval_history" in run
                    else load_scalars(run["path"], [tag, "charts/SPS"]))
+        if "eval_history" not in run:
+            restore_from_done(run, scalars, tag)
         if tag not in scalars:
             skipped.append((run["path"], f"no {tag} scalars"))
             continue
@@ -198,7 +221,7 @@ def rate_from(run, frame):
     times: each code's own evaluations included), or None (no wall times, or fewer than two points there)."""
     if run.get("wall_times") is None:
         return None
-    past = run["steps"] >= frame
+    past = (run["steps"] >= frame) & np.isfinite(run["wall_times"])  # a point restored from done.json has no time
     steps, walls = run["steps"][past], run["wall_times"][past]
     if len(steps) < 2 or walls[-1] <= walls[0]:
         return None
@@ -417,6 +440,10 @@ def main(argv=None):
         print(f"no usable runs below {', '.join(args.folders)}", file=sys.stderr)
         return 1
     warnings = provenance_warnings(groups)  # printed and written with the table
+    restored = [f"- {run['path']}: {args.tag} at frame(s) {', '.join(f'{int(f):,}' for f in run['restored'])} from "
+                f"its job's done.json (missing from its TensorBoard run: purged by a resume before be40596)"
+                for members in groups.values() for run in members if run.get("restored")]
+    warnings += ["Restored evaluations:"] + restored if restored else []
     os.makedirs(out, exist_ok=True)
     plot_curves(groups, os.path.join(out, "curves.png"), args.tag, published)
     per_seed = [""] + seed_table(groups, args.frames, args.tag, args.window, args.digits,

@@ -239,6 +239,20 @@ def test_drq_published_keeps_the_frames_all_their_seeds_reached_and_the_papers_e
         drq_published.main(["--drq-dir", str(tmp_path), "--out", str(out)])
 
 
+def test_report_restores_an_evaluation_that_a_resume_purged_from_the_jobs_done_json(tmp_path):
+    for seed, points in ((1, [(0, 10.0), (1000, 30.0), (2000, 50.0)]), (2, [(0, 10.0), (2000, 50.0)])):
+        job = tmp_path / "cartpole-swingup" / "sac" / f"seed{seed}"
+        write_run(job / "runs", "cartpole-swingup", "sac", seed, points)
+        history = [{"frames": 0, "return": 10.0}, {"frames": 1000, "return": 20.0 * seed}, {"frames": 2000,
+                                                                                             "return": 50.0}]
+        (job / "done.json").write_text(json.dumps({"eval_history": history}))
+    assert report.main([str(tmp_path), "--frames", "1000", "--reps", "10", "--learning-from", "0"]) == 0
+    table = open(tmp_path / "table.md").read()
+    assert "| cartpole-swingup | sac | 2 | 35.0 ± 5.0 (n=2) |" in table  # seed 2's 40 from done.json, not 30
+    assert "seed2/runs/cartpole-swingup__sac__2__123: eval/return at frame(s) 1,000 from its job's done.json" in table
+    assert "seed1/runs" not in table.split("Restored evaluations:")[1]
+
+
 def test_report_without_runs_fails_clearly(tmp_path, capsys):
     assert report.main([str(tmp_path)]) == 1
     assert "no usable runs" in capsys.readouterr().err
