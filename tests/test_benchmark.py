@@ -342,6 +342,22 @@ def score_rows(table_text):
     return rows
 
 
+def tracked_files(folder, copy):
+    """A copy of the files of `folder` that git tracks (a grid still running beside them made no committed table), or
+    `folder` itself outside a git checkout."""
+    import shutil
+
+    try:
+        names = subprocess.run(["git", "-C", folder, "ls-files", "-z", "."], capture_output=True, text=True,
+                               check=True).stdout.split("\0")
+    except (OSError, subprocess.CalledProcessError):
+        return folder
+    for name in filter(None, names):
+        os.makedirs(os.path.dirname(os.path.join(copy, name)), exist_ok=True)
+        shutil.copy2(os.path.join(folder, name), os.path.join(copy, name))
+    return str(copy) if any(names) else folder
+
+
 @pytest.mark.parametrize("folder, table, flags", [
     ("cartpole-pixels-20k", "table.md", "--frames 10000 15000 20000"),
     ("hopper-30k", "table.md", "--frames 10000 20000 30000"),
@@ -353,14 +369,16 @@ def score_rows(table_text):
      "--reps 20"),
     ("mujoco-100k", "table.md", "--frames 25000 50000 100000 --reps 20"),  # reps: aggregate.md is not compared
     ("mujoco-100k", "last-20k/rl_return/table.md",
-     "--frames 50000 100000 --window 20000 --tag eval/rl_return --reps 20")])
+     "--frames 50000 100000 --window 20000 --tag eval/rl_return --reps 20"),
+    ("pixels-100k", "table.md", "--frames 20000 40000 60000 80000 100000 --reference drq-authors --published "
+     "results/pixels-100k/published.csv --per-seed --learning-from 10000 --reps 20")])
 def test_report_regenerates_a_committed_table_from_what_is_committed(tmp_path, folder, table, flags):
     """The commands of benchmark/results/README.md, from what git holds: event files where they were committed, else
     each job's done.json evaluation history."""
     results = os.path.join(ROOT, "benchmark", "results", folder)
     committed = open(os.path.join(results, table)).read()
     flags = [os.path.join(ROOT, "benchmark", f) if f.startswith("results/") else f for f in flags.split()]
-    assert report.main([results, *flags, "--out", str(tmp_path)]) == 0
+    assert report.main([tracked_files(results, tmp_path / "tracked"), *flags, "--out", str(tmp_path)]) == 0
     regenerated = (tmp_path / "table.md").read_text()
     assert score_rows(regenerated) == score_rows(committed) and score_rows(committed)
 
