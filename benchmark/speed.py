@@ -17,6 +17,13 @@ its median over rounds.
     python benchmark/speed.py --with-compile --against /path/to/old/checkout --only d d0 --rounds 5   # that pair only
 
     python benchmark/speed.py --pixels   # erltd_drq_pixels.py: ERL-TD(DrQ) against DrQ mode, and rendering
+    python benchmark/speed.py --pixels --drq-python ~/drq-venv/bin/python --drq-dir ~/src/drq --pixel-window 2000
+
+adds DrQ's own code (denisyarats/drq through benchmark/drq_compat.py) as the pixel reference: our DrQ mode and their
+code, both at MuJoCo's default rendering (their code has no --fast-render), over the same learning window after the
+same 1000 random agent steps. Their frames/s comes from their own train.csv: the frames of the learning episodes
+over those episodes' durations (their timer runs from one episode's end to the next), so the window is whole
+episodes (1,000 frames each on DMC).
 
 CleanRL's script needs gymnasium 0.29.1 (its own virtual environment); it is never part of this repository. Its
 frames/s over the same window is recovered from the cumulative "SPS:" lines it prints every 100 frames.
@@ -29,14 +36,17 @@ frames/s ratio that arithmetic alone would allow (the reference's FLOPs per fram
 ceiling of a ratio if both ran their arithmetic equally fast and had no other cost.
 """
 import argparse
+import csv
 import datetime
 import json
 import os
 import platform
 import re
 import statistics
+import shutil
 import subprocess
 import sys
+import tempfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SIZE = ["--critic-hidden", "256", "--critic-layers", "2"]
@@ -121,11 +131,15 @@ PIXEL_CONFIGS = {
 }
 
 
-def run_pixels(flags, env_id, batch_size, window, seed, threads=1, flops=False):
-    """Learning-phase frames/s of erltd_drq_pixels.py (--fast-render) after DrQ's 1000 random agent steps; with
-    `flops`, its FLOPs and ops per learning frame instead."""
+PIXEL_REFERENCE = {"(p3) DrQ mode, default rendering": PIXEL_CONFIGS["(p2) DrQ mode"]}  # with --drq-dir
+
+
+def run_pixels(flags, env_id, batch_size, window, seed, threads=1, flops=False, fast_render=True):
+    """Learning-phase frames/s of erltd_drq_pixels.py (--fast-render unless told) after DrQ's 1000 random agent
+    steps; with `flops`, its FLOPs and ops per learning frame instead."""
     cmd = [sys.executable, "-W", "ignore", os.path.join(ROOT, "erltd_drq_pixels.py"), "--env-id", env_id,
-           "--seed", str(seed), "--batch-size", str(batch_size), "--fast-render", "--eval-freq", "0",
+           "--seed", str(seed), "--batch-size", str(batch_size), *(["--fast-render"] if fast_render else []),
+           "--eval-freq", "0",
            "--eval-episodes", "1", "--print-freq", "0", "--bias-eval-freq", "0", "--checkpoint-freq", "0",
            "--threads", str(threads), "--log-dir", os.path.join(ROOT, "benchmark", "out", "runs"), *flags]
     probe = subprocess.run(cmd + ["--total-timesteps", "1"], capture_output=True, text=True, check=True, cwd=ROOT)
@@ -139,6 +153,44 @@ def run_pixels(flags, env_id, batch_size, window, seed, threads=1, flops=False):
         return counts_of(out, window)
     summary = json.loads(next(l for l in out.splitlines() if l.startswith("summary "))[len("summary "):])
     return summary["learning_sps"]
+
+
+def action_repeat_of(env_id) -> int:
+    sys.path.insert(0, ROOT)
+    import erltd_drq_pixels
+
+    return erltd_drq_pixels.ACTION_REPEAT.get(env_id.partition("-")[0], 4)  # as the script's Args (0: PlaNet's)
+
+
+def learning_frames_per_second(train_csv: str, seed_frames: int) -> float:
+    """DrQ's code's learning-phase frames/s from its train.csv: a row is an episode's end at `step` (frames) with the
+    episode's `duration` (seconds). Their logger writes only the episodes that end past the `seed_frames` random ones,
+    and with PlaNet's action repeats the random phase ends at an episode's end: the first row's episode starts at
+    `seed_frames`, each next one where the row before ended."""
+    with open(train_csv) as f:
+        rows = sorted((float(r["step"]), float(r["duration"])) for r in csv.DictReader(f))
+    if not rows:
+        raise RuntimeError(f"{train_csv}: no learning episode after frame {seed_frames}")
+    return (rows[-1][0] - seed_frames) / sum(duration for _, duration in rows)
+
+
+def run_drq(python, drq_dir, env_id, batch_size, window, seed, threads=1):
+    """Learning-phase frames/s of DrQ's code through benchmark/drq_compat.py: the same 1000 random agent steps and
+    `window` learning frames as run_pixels, no evaluation but their own at step 0 (before the window), no
+    checkpoint, in a temporary folder."""
+    repeat = action_repeat_of(env_id)
+    seed_frames, total = 1000 * repeat, 1000 * repeat + window
+    work = tempfile.mkdtemp(prefix="drq-speed-", dir=os.path.join(ROOT, "benchmark", "out"))
+    try:
+        cmd = [python, os.path.join(ROOT, "benchmark", "drq_compat.py"), "--drq-dir", drq_dir, "--env-id", env_id,
+               "--seed", str(seed), "--total-timesteps", str(total), "--action-repeat", str(repeat),
+               "--batch-size", str(batch_size), "--eval-freq", str((total // repeat + 1) * repeat),
+               "--eval-episodes", "1", "--checkpoint-freq", "0", "--threads", str(threads),
+               "--work-dir", os.path.join(work, "drq_workspace"), "--log-dir", os.path.join(work, "runs")]
+        subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=work)
+        return learning_frames_per_second(os.path.join(work, "drq_workspace", "train.csv"), seed_frames)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
 
 def render_ms(env_id, fast, frames=200):
@@ -192,12 +244,15 @@ def main():
     parser.add_argument("--pixel-env-id", default="cartpole-swingup")
     parser.add_argument("--pixel-batch-size", type=int, default=32)
     parser.add_argument("--pixel-window", type=int, default=800, help="learning frames measured (env frames)")
+    parser.add_argument("--drq-python", help="with --pixels: python of DrQ's venv (benchmark/drq_compat.py)")
+    parser.add_argument("--drq-dir", help="with --pixels: a checkout of denisyarats/drq, timed as the reference")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch CPU threads of every run (ours: --threads; CleanRL: OMP_NUM_THREADS)")
     parser.add_argument("--cuda", action="store_true", help="run everything on the GPU (CleanRL too)")
     parser.add_argument("--with-compile", action="store_true", help="add (d): (a) with --compile")
     parser.add_argument("--only", nargs="+", metavar="KEY",
-                        help="run only these configurations, by their key: a b c d d0 (CleanRL runs if given)")
+                        help="run only these configurations, by their key: a b c d d0 (CleanRL runs if given); with "
+                             "--pixels: p1 p2, and p3 r with --drq-dir")
     parser.add_argument("--against", metavar="DIR",
                         help="with --with-compile, add (d0): (d) run by DIR's erltd_continuous.py (another checkout: "
                              "the code before a change), interleaved in the same rounds")
@@ -214,10 +269,14 @@ def main():
         parser.error("--cleanrl-python and --cleanrl-script go together")
     if args.against and not (args.with_compile and os.path.isfile(os.path.join(args.against, "erltd_continuous.py"))):
         parser.error("--against DIR goes with --with-compile, and DIR must be a checkout holding erltd_continuous.py")
+    if bool(args.drq_python) != bool(args.drq_dir) or args.drq_dir and not (
+            args.pixels and os.path.isfile(os.path.join(args.drq_dir, "train.py")) and args.pixel_window % 1000 == 0):
+        parser.error("--drq-python and --drq-dir go together, with --pixels and a --pixel-window of whole episodes "
+                     "(a multiple of 1000 frames); --drq-dir must be a checkout of denisyarats/drq")
     if args.flops:
         return flops_main(args)
     if args.pixels:
-        return pixel_main(args)
+        return pixel_main(args, parser)
     if args.threads_table:
         return threads_main(args)
     if args.cuda:
@@ -305,26 +364,48 @@ def flops_main(args):
     write_table(lines, args.out)
 
 
-def pixel_main(args):
-    results = {name: [] for name in PIXEL_CONFIGS}
+DRQ_CODE = "(r) DrQ's code, default rendering"
+
+
+def pixel_main(args, parser):
+    """(p1), (p2) with --fast-render; with --drq-dir, (p3) and DrQ's code (r) at default rendering; rounds
+    interleaved, ratios per round; and the time to render a frame either way."""
+    configs = {name: (flags, True) for name, flags in PIXEL_CONFIGS.items()}
+    if args.drq_dir:
+        configs.update({name: (flags, False) for name, flags in PIXEL_REFERENCE.items()}, **{DRQ_CODE: None})
+    if args.only:
+        keys = {name[1:name.index(")")]: name for name in configs}
+        if set(args.only) - set(keys):
+            parser.error(f"--only with --pixels takes {' '.join(keys)} (p3 and r with --drq-dir)")
+        configs = {keys[key]: configs[keys[key]] for key in args.only}
+    results = {name: [] for name in configs}
     renders = {"default rendering": [], "--fast-render": []}
     for round_ in range(args.rounds):
-        for name, flags in PIXEL_CONFIGS.items():
-            results[name].append(run_pixels(flags, args.pixel_env_id, args.pixel_batch_size, args.pixel_window,
-                                            args.seed, args.threads))
-            print(f"round {round_ + 1}: {name}: {results[name][-1]:.1f} frames/s", flush=True)
+        for name, config in configs.items():
+            if config is None:
+                results[name].append(run_drq(args.drq_python, args.drq_dir, args.pixel_env_id, args.pixel_batch_size,
+                                             args.pixel_window, args.seed, args.threads))
+            else:
+                results[name].append(run_pixels(config[0], args.pixel_env_id, args.pixel_batch_size,
+                                                args.pixel_window, args.seed, args.threads, fast_render=config[1]))
+            print(f"round {round_ + 1}: {name}: {results[name][-1]:.2f} frames/s", flush=True)
         for name, fast in (("default rendering", False), ("--fast-render", True)):
             renders[name].append(render_ms(args.pixel_env_id, fast))
             print(f"round {round_ + 1}: {name}: {renders[name][-1]:.1f} ms per 84x84 frame", flush=True)
     lines = [f"{args.pixel_env_id} from pixels, batch {args.pixel_batch_size}, {args.pixel_window} learning frames "
-             f"after 1000 random agent steps, --fast-render, {args.threads} torch thread(s), {args.rounds} round(s), "
-             f"median; {datetime.date.today()}, "
-             f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, MUJOCO_GL="
-             f"{os.environ.get('MUJOCO_GL', 'egl')}", "", "| configuration | frames/s | per round |", "|-|-|-|"]
+             f"after 1000 random agent steps, (p1) and (p2) with --fast-render, seed {args.seed}, {args.threads} torch thread(s), {args.rounds} "
+             f"round(s), median; {datetime.date.today()}, {platform.processor() or platform.machine()}, "
+             f"{os.cpu_count()} cores, MUJOCO_GL={os.environ.get('MUJOCO_GL', 'egl')}", "",
+             "| configuration | frames/s | per round |", "|-|-|-|"]
     for name, values in results.items():
         lines.append(f"| {name} | {statistics.median(values):.2f} | {', '.join(f'{v:.2f}' for v in values)} |")
-    ratios = [a / b for a, b in zip(results["(p1) ERL-TD(DrQ)"], results["(p2) DrQ mode"])]
-    lines.append(f"| (p1) / (p2) | {statistics.median(ratios):.2f} | {', '.join(f'{r:.2f}' for r in ratios)} |")
+    for label, top, bottom in [("(p1) / (p2): ERL-TD(DrQ) against DrQ mode, --fast-render", "(p1) ERL-TD(DrQ)",
+                                "(p2) DrQ mode"),
+                               ("(p3) / (r): our DrQ mode against DrQ's code, default rendering",
+                                "(p3) DrQ mode, default rendering", DRQ_CODE)]:
+        if top in results and bottom in results:
+            ratios = [a / b for a, b in zip(results[top], results[bottom])]
+            lines.append(f"| {label} | {statistics.median(ratios):.2f} | {', '.join(f'{r:.2f}' for r in ratios)} |")
     lines += ["", "| rendering | ms per frame | per round |", "|-|-|-|"]
     for name, values in renders.items():
         lines.append(f"| {name} | {statistics.median(values):.1f} | {', '.join(f'{v:.1f}' for v in values)} |")

@@ -485,3 +485,54 @@ def test_every_named_variant_is_a_valid_command_line_of_its_scripts():
             erltd_drq_pixels.validate_args(tyro.cli(erltd_drq_pixels.Args, args=list(flags)))
             checked_pixels += 1
     assert "authors-flags+tanh-epsilon" in run.VARIANTS and checked_pixels >= 10
+
+
+def test_drq_codes_learning_rate_is_its_learning_episodes_frames_over_their_durations(tmp_path):
+    """DrQ's train.csv has one row per episode end past the random phase, with that episode's duration: frames/s is
+    the learning episodes' frames (from the random phase's end) over the sum of their durations."""
+    train_csv = tmp_path / "train.csv"
+    train_csv.write_text("actor_loss,duration,episode,step\n-1.0,100.0,9.0,9000\n-2.0,150.0,10.0,10000\n"
+                         "-3.0,250.0,11.0,11000\n")
+    assert speed.learning_frames_per_second(str(train_csv), 8000) == pytest.approx(3000 / 500)
+    train_csv.write_text("duration,episode,step\n")
+    with pytest.raises(RuntimeError, match="no learning episode"):
+        speed.learning_frames_per_second(str(train_csv), 8000)
+
+
+@pytest.mark.parametrize("flags", [["--drq-dir", "."], ["--pixels", "--drq-python", sys.executable, "--drq-dir", "."],
+                                   ["--pixels", "--pixel-window", "1500", "--drq-python", sys.executable,
+                                    "--drq-dir", "DRQ"]])
+def test_speed_drq_reference_needs_its_python_a_checkout_and_whole_episodes(flags, tmp_path):
+    (tmp_path / "train.py").write_text("")
+    flags = [str(tmp_path) if f == "DRQ" else f for f in flags]
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "speed.py"), *flags],
+                            capture_output=True, text=True)
+    assert result.returncode == 2 and result.stdout == ""
+    assert "error: --drq-python and --drq-dir go together, with --pixels and a --pixel-window of whole episodes" \
+        in result.stderr
+
+
+def test_speed_pixels_pairs_our_drq_mode_with_drqs_code_round_by_round(tmp_path, monkeypatch):
+    """--pixels --drq-dir D --only p3 r: our DrQ mode at default rendering (no --fast-render) and DrQ's code from D,
+    interleaved, and their ratio per round and its median (the timed runs stood in for)."""
+    (tmp_path / "train.py").write_text("")
+    calls, rates = [], iter([6.0, 8.0, 9.0, 9.0])
+    def fake_run_pixels(flags, env_id, batch_size, window, seed, threads=1, flops=False, fast_render=True):
+        calls.append(("ours", tuple(flags), fast_render, window))
+        return next(rates)
+    def fake_run_drq(python, drq_dir, env_id, batch_size, window, seed, threads=1):
+        calls.append(("theirs", drq_dir, batch_size, window))
+        return next(rates)
+    monkeypatch.setattr(speed, "run_pixels", fake_run_pixels)
+    monkeypatch.setattr(speed, "run_drq", fake_run_drq)
+    monkeypatch.setattr(speed, "render_ms", lambda env_id, fast: 1.0)
+    out = tmp_path / "speed.md"
+    monkeypatch.setattr(sys, "argv", ["speed.py", "--pixels", "--drq-python", sys.executable, "--drq-dir",
+                                      str(tmp_path), "--pixel-window", "2000", "--only", "p3", "r", "--rounds", "2",
+                                      "--out", str(out)])
+    speed.main()
+    drq_mode = ("--pop-size", "0", "--num-q", "2", "--backup", "min")
+    assert calls == [("ours", drq_mode, False, 2000), ("theirs", str(tmp_path), 32, 2000)] * 2
+    table = out.read_text()
+    assert "| (p3) / (r): our DrQ mode against DrQ's code, default rendering | 0.88 | 0.75, 1.00 |" in table
+    assert "(p1) ERL-TD(DrQ)" not in table
