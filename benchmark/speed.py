@@ -392,8 +392,10 @@ def pixel_main(args, parser):
         for name, fast in (("default rendering", False), ("--fast-render", True)):
             renders[name].append(render_ms(args.pixel_env_id, fast))
             print(f"round {round_ + 1}: {name}: {renders[name][-1]:.1f} ms per 84x84 frame", flush=True)
+    fast = ", ".join(name[:name.index(")") + 1] for name, config in configs.items() if config and config[1])
+    fast = f"{fast} with --fast-render, " if fast else ""
     lines = [f"{args.pixel_env_id} from pixels, batch {args.pixel_batch_size}, {args.pixel_window} learning frames "
-             f"after 1000 random agent steps, (p1) and (p2) with --fast-render, seed {args.seed}, {args.threads} torch thread(s), {args.rounds} "
+             f"after 1000 random agent steps, {fast}seed {args.seed}, {args.threads} torch thread(s), {args.rounds} "
              f"round(s), median; {datetime.date.today()}, {platform.processor() or platform.machine()}, "
              f"{os.cpu_count()} cores, MUJOCO_GL={os.environ.get('MUJOCO_GL', 'egl')}", "",
              "| configuration | frames/s | per round |", "|-|-|-|"]
