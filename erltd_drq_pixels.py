@@ -61,7 +61,7 @@ class Args:
     critic_layers: int = 2
     """number of hidden layers of every critic head"""
     init: Literal["orthogonal", "torch"] = "orthogonal"
-    """DrQ's initialisation (orthogonal linear weights, delta-orthogonal convs, zero biases) or PyTorch's default"""
+    """orthogonal linears, zero biases, delta-orthogonal convs (SAC-AE's; DrQ's code: whole kernels), or torch's"""
     buffer_size: int = 100_000
     """the replay buffer's capacity in transitions (every frame is stored once)"""
 
@@ -305,8 +305,8 @@ def copy_member(dst: Actor, dst_index: int, src: Actor, src_index: int) -> None:
 
 @torch.no_grad()
 def drq_init(module: nn.Module) -> None:
-    """DrQ's initialisation: orthogonal linear weights (each ensemble member's own), zero biases, and convolutions
-    delta-orthogonal (an orthogonal matrix with ReLU gain at the kernel's centre, zeros elsewhere)."""
+    """Orthogonal linear weights (each ensemble member's own), zero biases, and delta-orthogonal convolutions (an
+    orthogonal matrix with ReLU gain at the kernel's centre, zeros elsewhere: SAC-AE's; DrQ's code: whole kernels)."""
     for m in module.modules():
         if isinstance(m, nn.Conv2d):
             m.weight.zero_()
