@@ -159,7 +159,7 @@ def action_repeat_of(env_id) -> int:
     sys.path.insert(0, ROOT)
     import erltd_drq_pixels
 
-    return erltd_drq_pixels.ACTION_REPEAT.get(env_id.partition("-")[0], 4)  # as the script's Args (0: PlaNet's)
+    return erltd_drq_pixels.ACTION_REPEAT.get(env_id.partition("-")[0], 1)  # DMCPixels' rule for --action-repeat 0
 
 
 def learning_frames_per_second(train_csv: str, seed_frames: int) -> float:
