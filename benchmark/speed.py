@@ -159,7 +159,7 @@ def action_repeat_of(env_id) -> int:
     sys.path.insert(0, ROOT)
     import erltd_drq_pixels
 
-    return erltd_drq_pixels.ACTION_REPEAT.get(env_id.partition("-")[0], 1)  # DMCPixels' rule for --action-repeat 0
+    return erltd_drq_pixels.DMCPixels(env_id, seed=0).action_repeat  # the pixel script's own default repeat
 
 
 def learning_frames_per_second(train_csv: str, seed_frames: int) -> float:

@@ -499,6 +499,12 @@ def test_drq_codes_learning_rate_is_its_learning_episodes_frames_over_their_dura
         speed.learning_frames_per_second(str(train_csv), 8000)
 
 
+def test_drq_codes_speed_run_gets_the_action_repeat_our_pixel_script_uses():
+    """DrQ's code is timed at our pixel script's default repeat: PlaNet's for its six domains, 1 outside them."""
+    assert speed.action_repeat_of("cartpole-swingup") == 8 and speed.action_repeat_of("walker-walk") == 2
+    assert speed.action_repeat_of("hopper-stand") == 1
+
+
 @pytest.mark.parametrize("flags", [["--drq-dir", "."], ["--pixels", "--drq-python", sys.executable, "--drq-dir", "."],
                                    ["--pixels", "--pixel-window", "1500", "--drq-python", sys.executable,
                                     "--drq-dir", "DRQ"]])
