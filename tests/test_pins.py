@@ -36,3 +36,16 @@ def test_torch_is_the_version_that_ci_and_the_readme_install_first():
         readme = set(re.findall(r"pip install torch==([\d.]+)", f.read()))
     assert len(set(ci)) == 1 and readme == set(ci)
     assert installed("torch").split("+")[0] == ci[0], f"torch {installed('torch')} is not the pinned {ci[0]}"
+
+
+def test_drq_codes_venv_is_pinned_with_our_physics_and_renderer():
+    """DrQ's own venv (benchmark/drq-requirements.txt) is pinned whole, and steps and renders with our MuJoCo,
+    dm_control, gymnasium and numpy: pixels-100k compares the two codes, not two stacks."""
+    with open(os.path.join(ROOT, "benchmark", "drq-requirements.txt")) as f:
+        lines = [line.strip() for line in f if line.strip() and not line.startswith("#")]
+    theirs, ours = dict(pins("benchmark/drq-requirements.txt")), dict(pins("requirements.txt"))
+    assert len(theirs) == len(lines) > 40 and "torch" not in theirs  # every line pinned; torch installed first
+    differ = [f"{name}: {theirs.get(name)} against ours {ours[name]}"
+              for name in ("dm_control", "mujoco", "mujoco-core", "gymnasium", "numpy", "labmaze")
+              if theirs.get(name) != ours[name]]
+    assert not differ, "DrQ's venv and ours differ in " + ", ".join(differ)
