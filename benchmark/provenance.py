@@ -20,7 +20,7 @@ import time
 from importlib import metadata
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-VERSIONED = ("torch", "mujoco", "gymnasium", "dm_control", "numpy")
+VERSIONED = ("torch", "mujoco", "gymnasium", "dm_control", "numpy", "kornia")  # kornia: DrQ's code shifts with it
 
 
 def git(folder, *words):

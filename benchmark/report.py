@@ -162,8 +162,9 @@ def read_provenance(path):
 
 def provenance_warnings(groups):
     """One line per code (one of our scripts, or a reference's checkout) whose runs in this table mix versions of
-    the algorithm (our script's digest; a reference's commit and local changes) or of the installed packages
-    (the digest of pip freeze), naming which runs have which; and one where some runs record no provenance."""
+    the algorithm (our script's digest; a reference's commit and local changes), of the installed packages (the
+    digest of pip freeze) or processors (the CPU model, or the GPU's where one ran), naming which runs have which;
+    and one where some runs record no provenance."""
     by_code, unrecorded, recorded = defaultdict(lambda: defaultdict(lambda: defaultdict(list))), [], 0
     for (env, variant), members in sorted(groups.items()):
         for run in sorted(members, key=lambda r: r["seed"]):
@@ -179,9 +180,12 @@ def provenance_warnings(groups):
                     f"{'+' + record['code_diff_sha256'][:8] if record.get('code_diff_sha256') else ''}")
                 by_code[code]["algorithm"][algorithm].append(label)
                 by_code[code]["packages"][str(record.get("packages_sha256"))[:12]].append(label)
+                by_code[code]["cpu"][str(record.get("gpu") or record.get("cpu"))].append(label)
     lines = []
+    kinds_named = (("algorithm", "versions of the algorithm"), ("packages", "installed packages (pip freeze)"),
+                   ("cpu", "processors (CPU or GPU model: frames/s are not comparable, numbers may differ in rounding)"))
     for code, kinds in sorted(by_code.items()):
-        for kind, what in (("algorithm", "versions of the algorithm"), ("packages", "installed packages (pip freeze)")):
+        for kind, what in kinds_named:
             if len(kinds[kind]) > 1:
                 lines.append(f"mixed provenance: {code} runs mix {what}: " + "; ".join(
                     f"{digest}: {', '.join(sorted(set(labels)))}" for digest, labels in sorted(kinds[kind].items())))

@@ -145,12 +145,26 @@ REFERENCES = ("cleanrl", "authors", "drq-authors")  # variants that run someone 
 DRQ_CHECKPOINT = os.path.join("drq_workspace", "checkpoint.pt")  # drq_compat.py's, in the job folder
 
 
-def write_reference_provenance(cmd, workdir, code_dir, threads):
-    """provenance.json of a reference job, written by the reference's own python (its versions, not ours)."""
+def write_reference_provenance(cmd, workdir, code_dir, threads, resumed_from=None):
+    """Appends this process's record to a reference job's provenance.json, as our scripts do: one record for the
+    start and one for each resume (`resumed_from`: the checkpoint it continues), each written by the reference's own
+    python (its versions, not ours), so that a job continued on other software says so."""
     script = os.path.join(ROOT, "benchmark", "provenance.py")
-    with open(os.path.join(workdir, "provenance.json"), "w") as out:
-        subprocess.run([cmd[0], script, "--code-dir", code_dir, "--threads", str(threads or 1)], stdout=out,
-                       check=False)
+    printed = subprocess.run([cmd[0], script, "--code-dir", code_dir, "--threads", str(threads or 1)],
+                             capture_output=True, text=True, check=False).stdout
+    try:
+        record = json.loads(printed)
+    except ValueError:  # their python could not run it: say so in the record rather than lose the job's others
+        record = {"error": f"benchmark/provenance.py printed no record with {cmd[0]}"}
+    path = os.path.join(workdir, "provenance.json")
+    records = []
+    if resumed_from is not None and os.path.isfile(path):
+        with open(path) as f:
+            records = json.load(f)
+        records = records if isinstance(records, list) else [records]  # a job recorded before records were listed
+    records.append({**record, "resumed_from": resumed_from})
+    with open(path, "w") as f:
+        json.dump(records, f, indent=1)
 
 
 def extra_value(extra, flag):
@@ -196,7 +210,8 @@ def run_job(cmd, workdir, threads=None, reference="cleanrl", code_dir=None):
             if name != "log.txt" and os.path.isdir(os.path.join(workdir, name)):
                 shutil.rmtree(os.path.join(workdir, name))
     if not ours:
-        write_reference_provenance(cmd, workdir, code_dir or os.path.dirname(os.path.abspath(cmd[1])), threads)
+        write_reference_provenance(cmd, workdir, code_dir or os.path.dirname(os.path.abspath(cmd[1])), threads,
+                                   resume)
     env = dict(os.environ)
     if not ours:  # CleanRL: its package on the path, torch's threads from OMP_NUM_THREADS
         env["PYTHONPATH"] = os.path.dirname(os.path.dirname(os.path.abspath(cmd[1])))

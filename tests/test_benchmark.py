@@ -193,6 +193,18 @@ def test_report_warns_once_per_kind_when_a_tables_runs_mix_provenance(tmp_path, 
     assert "\n".join(lines) in (tmp_path / "table.md").read_text()
 
 
+def test_report_names_the_runs_of_one_variant_that_ran_on_other_processors(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    for seed, cpu in ((1, "Intel(R) Xeon(R) Processor"), (2, "AMD EPYC"), (3, "Intel(R) Xeon(R) Processor")):
+        write_run(runs, "cartpole-swingup", "sac", seed, [(0, 1.0), (1000, 2.0)])
+        write_provenance(runs / f"cartpole-swingup__sac__{seed}__123", cpu=cpu)
+    assert report.main([str(runs), "--frames", "1000", "--reps", "10"]) == 0
+    lines = [l for l in capsys.readouterr().out.splitlines() if l.startswith("mixed provenance")]
+    assert lines == ["mixed provenance: erltd_drq_pixels.py runs mix processors (CPU or GPU model: frames/s are not "
+                     "comparable, numbers may differ in rounding): AMD EPYC: cartpole-swingup sac seed 2; Intel(R) "
+                     "Xeon(R) Processor: cartpole-swingup sac seed 1, cartpole-swingup sac seed 3"]
+
+
 def test_published_references_are_drawn_and_tabulated_inside_their_frames_only(tmp_path, capsys):
     runs = tmp_path / "runs"
     for seed in (1, 2):

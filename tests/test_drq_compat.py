@@ -415,12 +415,16 @@ def test_run_py_runs_resumes_and_records_the_drq_job(stand_in_checkout, tmp_path
     job = tmp_path / "grid" / "cartpole-swingup" / "drq-authors" / "seed1"
     assert run.main(grid + ["--total-timesteps", "2000"]) == 0
     assert (job / "done.json").exists() and (job / "drq_workspace" / "checkpoint.pt").exists()
-    record = json.load(open(job / "provenance.json"))
+    [record] = json.load(open(job / "provenance.json"))
     assert record["code_dir"] == str(stand_in_checkout) and record["code_commit"] is None  # not a git checkout
     assert record["python"] and record["packages_sha256"] and record["threads"] == 1
+    assert "kornia" in record and record["resumed_from"] is None  # DrQ's code shifts with kornia: its version named
     (job / "done.json").unlink()  # as if stopped: the same command with more frames resumes it
     assert run.main(grid + ["--total-timesteps", "3000"]) == 0
     assert "[benchmark/run.py] resuming from drq_workspace/checkpoint.pt" in open(job / "log.txt").read()
+    start, resume = json.load(open(job / "provenance.json"))  # the resume's record is added, the start's kept
+    assert start == record and resume["resumed_from"] == "drq_workspace/checkpoint.pt"
+    assert resume["started"] >= record["started"] and resume["packages_sha256"] == record["packages_sha256"]
     assert [frame for frame, _ in eval_returns(job)[1]] == [0, 1000, 2000, 3000]
 
 
