@@ -383,7 +383,15 @@ def tracked_files(folder, copy):
     ("mujoco-100k", "last-20k/rl_return/table.md",
      "--frames 50000 100000 --window 20000 --tag eval/rl_return --reps 20"),
     ("pixels-100k", "table.md", "--frames 20000 40000 60000 80000 100000 --reference drq-authors --published "
-     "results/pixels-100k/published.csv --per-seed --learning-from 10000 --reps 20")])
+     "results/pixels-100k/published.csv --per-seed --learning-from 10000 --reps 20"),
+    # the tables that benchmark/results/CLAIMS.md cites besides those above
+    *[(f"mujoco-100k/{env}", f"../paper-steps/{env}/table.md", "--frames 20000 40000 --per-seed --reps 20")
+      for env in ("Hopper-v4", "HalfCheetah-v4", "Ant-v4")],
+    ("mujoco-100k/Hopper-v4", "../hopper-ablations/normalized_bias/table.md",
+     "--frames 30000 50000 100000 --tag q/normalized_bias --reference erltd --per-seed --digits 3 --reps 20"),
+    ("pixels-100k", "every-evaluation/table.md", "--frames 10000 20000 30000 40000 50000 60000 70000 80000 90000 "
+     "100000 --reference drq-authors --published results/pixels-100k/published.csv --per-seed --learning-from 10000 "
+     "--reps 20")])
 def test_report_regenerates_a_committed_table_from_what_is_committed(tmp_path, folder, table, flags):
     """The commands of benchmark/results/README.md, from what git holds: event files where they were committed, else
     each job's done.json evaluation history."""

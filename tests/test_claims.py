@@ -1,0 +1,70 @@
+"""benchmark/results/CLAIMS.md, the paper's claims against our grids: every number it cites is in a committed file
+that its row names, and every verdict is one of the reading rule's five."""
+import os
+import re
+import subprocess
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RESULTS = os.path.join(ROOT, "benchmark", "results")
+VERDICTS = ("reproduced", "not reproduced", "the opposite", "the seeds cannot tell", "not tested")
+NUMBER = r"-?\d[\d,]*\.\d+"  # a cited number carries a decimal point (frames, seeds and budgets do not)
+
+
+def claim_rows(text):
+    """(number, claim, ours, verdict, differs, files) of each row of the claims table."""
+    rows = []
+    for line in text.splitlines():
+        if re.match(r"\| \d+ \|", line):
+            cells = [cell.strip() for cell in line.strip().strip("|").split(" | ")]
+            assert len(cells) == 6, f"row {cells[0]} has {len(cells)} cells, not 6"
+            rows.append(cells)
+    return rows
+
+
+def cited_numbers(cell):
+    """The cell's 'mean ± std' pairs, each as written, and its other numbers with a decimal point."""
+    pairs = re.findall(rf"{NUMBER} ± {NUMBER}", cell)
+    rest = re.sub(rf"{NUMBER} ± {NUMBER}", " ", cell)
+    return pairs + re.findall(NUMBER, rest)
+
+
+def committed(path):
+    listed = subprocess.run(["git", "-C", ROOT, "ls-files", "--error-unmatch", os.path.relpath(path, ROOT)],
+                            capture_output=True)
+    return listed.returncode == 0
+
+
+ROWS = claim_rows(open(os.path.join(RESULTS, "CLAIMS.md")).read())
+
+
+def test_the_table_has_every_papers_claim_listed_in_the_issue():
+    claims = " ".join(row[1] for row in ROWS)
+    for words in ("Ant-v2", "Hopper-v2", "Humanoid-v2", "HalfCheetah-v2", "nearly doubled", "Fig. 7(a)",
+                  "Fig. 7(b)", "Fig. 7(c)", "Fig. 8", "Fig. 9", "789 ± 13", "759 ± 92", "Table 1's other rows",
+                  "853.74", "5.3 times"):
+        assert words in claims, words
+    assert [int(row[0]) for row in ROWS] == list(range(1, len(ROWS) + 1))
+
+
+@pytest.mark.parametrize("row", ROWS, ids=[f"claim{row[0]}" for row in ROWS])
+def test_every_cited_number_is_in_a_committed_file_that_its_row_names(row):
+    number, _, ours, verdict, _, files = row
+    verdict = verdict.strip("*")
+    assert verdict in VERDICTS, f"claim {number}: verdict {verdict!r} is not one of {VERDICTS}"
+    paths = [os.path.normpath(os.path.join(RESULTS, name)) for name in re.findall(r"`([^`]+)`", files)]
+    numbers = cited_numbers(ours)
+    assert paths or (verdict == "not tested" and not numbers), f"claim {number} cites numbers but names no file"
+    for path in paths:
+        assert os.path.isfile(path) and committed(path), f"claim {number}: {path} is not a committed file"
+    texts = [open(path).read() for path in paths]
+    for cited in numbers:
+        assert any(cited in text for text in texts), f"claim {number}: {cited} is in none of {files}"
+
+
+def test_the_check_reads_pairs_whole_and_fails_on_a_number_that_is_not_in_the_file():
+    assert cited_numbers("ERL-TD 962.3 ± 24.8 against -0.175 and 1.188 [1.161, 1.231], at 20k, 3 seeds") == [
+        "962.3 ± 24.8", "-0.175", "1.188", "1.161", "1.231"]
+    table = open(os.path.join(RESULTS, "mujoco-100k", "paper-steps", "Ant-v4", "table.md")).read()
+    assert "962.3 ± 24.8" in table and "962.3 ± 24.9" not in table  # a mistyped std is not found
