@@ -68,3 +68,12 @@ def test_the_check_reads_pairs_whole_and_fails_on_a_number_that_is_not_in_the_fi
         "962.3 ± 24.8", "-0.175", "1.188", "1.161", "1.231"]
     table = open(os.path.join(RESULTS, "mujoco-100k", "paper-steps", "Ant-v4", "table.md")).read()
     assert "962.3 ± 24.8" in table and "962.3 ± 24.9" not in table  # a mistyped std is not found
+
+
+def test_the_readmes_count_of_verdicts_is_the_tables():
+    readme = open(os.path.join(ROOT, "README.md")).read()
+    line = " ".join(readme[readme.index("The paper's claims, one row each"):][:700].split())
+    counted = {verdict: sum(row[3].strip("*") == verdict for row in ROWS) for verdict in VERDICTS}
+    assert f"of {len(ROWS)} quantitative claims" in line
+    for verdict, n in counted.items():
+        assert re.search(rf"\b{n} (where )?{verdict}\b", line), f"README says another count of '{verdict}' than {n}"
