@@ -1406,3 +1406,91 @@ def test_a_field_a_checkpoint_cannot_save_is_one_line_at_the_first_checkpoint(sc
         script.main(args)
     message = str(stop.value.code)
     assert "checkpoint: learner.log_file is a TextIOWrapper" in message and "\n" not in message
+
+
+# ---------------------------------------------------------------- who acts how: evaluation, rollouts, REDQ, Adam
+class PixelEnv:
+    """16 x 16 RGB frames (one stacked frame), reward 1 a step, a time-limit end after `truncate_at` steps."""
+
+    def __init__(self, truncate_at=5):
+        self.truncate_at, self.t = truncate_at, 0
+
+    def reset(self):
+        self.t = 0
+        return np.full((3, 16, 16), 7, dtype=np.uint8), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.full((3, 16, 16), self.t, dtype=np.uint8), 1.0, False, self.t == self.truncate_at, {}
+
+
+def watch_actions(actor, monkeypatch):
+    """Records which of `actor`'s two ways of acting each forward used: 'deterministic' or 'sample'."""
+    used, deterministic, sample = [], actor.deterministic_action, actor.sample
+    monkeypatch.setattr(actor, "deterministic_action", lambda *a, **k: used.append("deterministic") or
+                        deterministic(*a, **k), raising=False)
+    monkeypatch.setattr(actor, "sample", lambda *a, **k: used.append("sample") or sample(*a, **k), raising=False)
+    return used
+
+
+@BOTH
+def test_evaluation_plays_the_actors_deterministic_action(script, monkeypatch):
+    learner = small_learner(script)
+    used = watch_actions(learner.actor, monkeypatch)
+    if script is pixels:
+        score = pixels.evaluate(learner.actor, learner.encode, [PixelEnv(), PixelEnv()], torch.device("cpu"))
+    else:
+        score = erl.evaluate(learner.actor, [ConstantRewardEnv(truncate_at=5), ConstantRewardEnv(truncate_at=5)], torch.device("cpu"))
+    assert score == 5.0 and used and set(used) == {"deterministic"}
+
+
+@BOTH
+def test_the_populations_rollouts_sample_their_actions(script, monkeypatch):
+    """Step (a) of a generation (Alg. 1 l.7-11): members explore with sampled actions; only the rollout is watched
+    (distillation's own forwards are another rule)."""
+    learner = small_learner(script, pop_size=3, distill_steps=1, distill_batch_size=4)
+    if script is pixels:
+        population = pixels.Actor(3, learner.critic.encoder.out_dim, 2, 8, [-1.0] * 2, [1.0] * 2, 4)
+        envs = [PixelEnv(truncate_at=3 + i) for i in range(3)]
+    else:
+        population = erl.Actor(3, learner.buffer.obs.shape[1], 2, 8, [-1.0] * 2, [1.0] * 2)
+        envs = [ConstantRewardEnv(truncate_at=3 + i) for i in range(3)]
+    optimizer = script.PerMemberAdam(population.parameters(), 1e-3)
+    watched, play = [], script.play_episodes
+
+    def rollout(*a, **k):
+        with pytest.MonkeyPatch.context() as inside:
+            watched.append(watch_actions(population, inside))
+            return play(*a, **k)
+    monkeypatch.setattr(script, "play_episodes", rollout)
+    generation = script.run_generation(learner.args, population, learner, learner.buffer, optimizer, envs,
+                                       np.random.default_rng(0), 100, torch.device("cpu"))
+    [used] = watched  # one rollout per generation
+    assert [len(r) for r in generation.returns] == [1, 1, 1] and used and set(used) == {"sample"}
+
+
+@BOTH
+def test_a_replaced_members_distillation_adam_starts_afresh_and_the_others_keep_theirs(script):
+    population, rl_actor, buffer = make_population(script, n=5)
+    optimizer = script.PerMemberAdam(population.parameters(), lr=1e-3)
+    run_distill(script, population, [0, 1, 2, 3, 4], np.array([False] * 5), 0, rl_actor, buffer, optimizer, 2, 8)
+    before = [(m.clone(), v.clone()) for m, v in zip(optimizer.m, optimizer.v)]
+    steps = optimizer.steps.clone()
+    assert all(bool((m[member] != 0).any()) for m, _ in before for member in range(5))  # every member has moments
+    script.refill_population(population, rl_actor, [1], [3, 4], optimizer)  # 3 copies the elite, 4 the RL actor
+    for (m, v), (m0, v0) in zip(zip(optimizer.m, optimizer.v), before):
+        assert not m[[3, 4]].any() and not v[[3, 4]].any()
+        assert torch.equal(m[[0, 1, 2]], m0[[0, 1, 2]]) and torch.equal(v[[0, 1, 2]], v0[[0, 1, 2]])
+    assert optimizer.steps[[3, 4]].tolist() == [0.0, 0.0] and torch.equal(optimizer.steps[:3], steps[:3])
+
+
+@BOTH
+def test_redqs_critic_subset_is_drawn_anew_at_random_at_every_update(script):
+    learner = small_learner(script, batch_size=4, num_q=10, backup="redq", redq_subset=2)
+    subsets, step = [], learner.critic_step
+    learner.critic_step = lambda *inputs: subsets.append(tuple(sorted(inputs[-1].tolist()))) or step(*inputs)
+    for _ in range(60):
+        learner.update(4)
+    assert len(subsets) == 60 and all(len(set(s)) == 2 and set(s) <= set(range(10)) for s in subsets)
+    assert len(set(subsets)) >= 20  # 45 pairs: 60 independent draws hit about 33 of them; a fixed pair hits 1
+    assert sum(a != b for a, b in zip(subsets, subsets[1:])) >= 50  # and consecutive updates differ
