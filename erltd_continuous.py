@@ -197,8 +197,16 @@ class EnsembleLinear(nn.Module):
 class EnsembleCritic(nn.Module):
     """K critics Q_k(s, a) (Alg. 1 l.1), batched over k: Linear-LayerNorm-leaky ReLU layers (authors' code)."""
 
-    def __init__(self, num_q: int, obs_dim: int, act_dim: int, hidden: int, layers: int, norm: str = "layernorm",
-                 activation: str = "leaky_relu"):
+    def __init__(
+        self,
+        num_q: int,
+        obs_dim: int,
+        act_dim: int,
+        hidden: int,
+        layers: int,
+        norm: str = "layernorm",
+        activation: str = "leaky_relu",
+    ):
         super().__init__()
         self.norm, self.activation = norm == "layernorm", F.leaky_relu if activation == "leaky_relu" else F.relu
         dims = [obs_dim + act_dim] + [hidden] * layers
@@ -224,8 +232,17 @@ LOG_STD_MIN, LOG_STD_MAX, TANH_LOG_STD_MIN = -20.0, 2.0, -5.0
 class Actor(nn.Module):
     """n tanh-Gaussian policies batched [n, batch, dim]: n = 1 for the RL actor, n = M for the population."""
 
-    def __init__(self, n: int, obs_dim: int, act_dim: int, hidden: int, action_low, action_high,
-                 log_std: str = "clamp", tanh_correction: str = "exact"):
+    def __init__(
+        self,
+        n: int,
+        obs_dim: int,
+        act_dim: int,
+        hidden: int,
+        action_low,
+        action_high,
+        log_std: str = "clamp",
+        tanh_correction: str = "exact",
+    ):
         super().__init__()
         self.tanh_log_std, self.tanh_epsilon = log_std == "tanh", tanh_correction == "epsilon"
         self.fc1 = EnsembleLinear(n, obs_dim, hidden)
@@ -302,8 +319,13 @@ class ReplayBuffer:
     def add(self, obs, next_obs, actions, rewards, terminated) -> torch.Tensor:
         """Store a batch of transitions (numpy rows); returns their indices."""
         idx = (self.ptr + torch.arange(len(obs), device=self.device)) % self.capacity
-        for store, rows in ((self.obs, obs), (self.next_obs, next_obs), (self.actions, actions),
-                            (self.rewards, rewards), (self.terminated, terminated)):
+        for store, rows in (
+            (self.obs, obs),
+            (self.next_obs, next_obs),
+            (self.actions, actions),
+            (self.rewards, rewards),
+            (self.terminated, terminated),
+        ):
             store[idx] = torch.as_tensor(np.asarray(rows), dtype=torch.float32, device=self.device)
         self.sigma_history[idx] = 0.0
         self.sigma_count[idx] = 0
@@ -351,8 +373,9 @@ def truncated_variance_penalty(sigma, history_std, threshold=0.28, exponent_hi=0
 
 def tv_backup(q_next, sigma, history_std, args, subset):
     """TV, the paper's backup, eq. (3)-(4): the ensemble mean less the truncated penalty."""
-    penalty = truncated_variance_penalty(sigma, history_std, args.truncation_threshold, args.penalty_exponent_hi,
-                                         args.penalty_exponent_lo)
+    penalty = truncated_variance_penalty(
+        sigma, history_std, args.truncation_threshold, args.penalty_exponent_hi, args.penalty_exponent_lo
+    )
     return q_next.mean(0) - penalty, penalty
 
 
@@ -393,10 +416,12 @@ class EnsembleSAC:
 
     def __init__(self, obs_dim, act_dim, action_low, action_high, args: Args, buffer: ReplayBuffer, device):
         self.args, self.buffer = args, buffer
-        new_actor = lambda: Actor(1, obs_dim, act_dim, args.actor_hidden, action_low, action_high, args.actor_log_std,
-                                  args.tanh_correction)
-        new_critic = lambda: EnsembleCritic(args.num_q, obs_dim, act_dim, args.critic_hidden, args.critic_layers,
-                                            args.critic_norm, args.critic_activation)
+        new_actor = lambda: Actor(
+            1, obs_dim, act_dim, args.actor_hidden, action_low, action_high, args.actor_log_std, args.tanh_correction
+        )
+        new_critic = lambda: EnsembleCritic(
+            args.num_q, obs_dim, act_dim, args.critic_hidden, args.critic_layers, args.critic_norm, args.critic_activation
+        )
         self.actor, self.actor_target = new_actor().to(device), new_actor().to(device)
         self.critic, self.critic_target = new_critic().to(device), new_critic().to(device)
         self.actor_target.load_state_dict(self.actor.state_dict())
@@ -443,7 +468,8 @@ class EnsembleSAC:
         redq = torch.randperm(args.num_q, device=obs.device)[: args.redq_subset] if args.backup == "redq" else None
         stats = self.critic_step(obs, actions, rewards, next_obs, terminated, idx, next_noise, redq)
         actor_due = self.num_updates % args.policy_frequency == 0 or (  # Alg. 1 l.20-21, delayed as the authors'
-            in_episode and args.episode_actor_steps == "every-update")
+            in_episode and args.episode_actor_steps == "every-update"
+        )
         if actor_due:
             for _ in range(args.policy_frequency if args.policy_delay_compensation else 1):
                 noise = action_noise(1, batch_size, self.act_dim, args.noise_per, obs.device)
@@ -472,10 +498,14 @@ class EnsembleSAC:
         if args.max_grad_norm:
             nn.utils.clip_grad_norm_(self.critic.parameters(), args.max_grad_norm, foreach=True)
         self.critic_optimizer.step()
-        return {"losses/qf_loss": critic_loss.detach(), "losses/qf_values": q_mean,
-                "q/sigma_mean": sigma.mean(), "q/penalty_mean": penalty.mean(),
-                "q/truncation_fraction": (history_std > args.truncation_threshold).float().mean(),
-                "q/sigma_history_std": history_std.mean()}
+        return {
+            "losses/qf_loss": critic_loss.detach(),
+            "losses/qf_values": q_mean,
+            "q/sigma_mean": sigma.mean(),
+            "q/penalty_mean": penalty.mean(),
+            "q/truncation_fraction": (history_std > args.truncation_threshold).float().mean(),
+            "q/sigma_history_std": history_std.mean(),
+        }
 
     def actor_and_alpha_step(self, obs, noise) -> dict:
         """Alg. 1 l.21: an actor and a temperature step (towards -|A|) in one backward pass: no shared parameter."""
@@ -523,8 +553,8 @@ class PerMemberAdam:
             g = p.grad[members]
             m[members] = beta1 * m[members] + (1 - beta1) * g
             v[members] = beta2 * v[members] + (1 - beta2) * g * g
-            m_hat = m[members] / (1 - beta1 ** t).view(shape)
-            v_hat = v[members] / (1 - beta2 ** t).view(shape)
+            m_hat = m[members] / (1 - beta1**t).view(shape)
+            v_hat = v[members] / (1 - beta2**t).view(shape)
             p[members] -= self.lr * m_hat / (v_hat.sqrt() + self.eps)
 
 
@@ -554,9 +584,19 @@ def refill_population(population: Actor, rl_actor: Actor, elites, replaced, opti
     return sources
 
 
-def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor: Actor, buffer: ReplayBuffer,
-            optimizer: PerMemberAdam, steps: int, batch_size: int, noise_sharing: str = "independent",
-            noise_per: str = "sample"):
+def distill(
+    population: Actor,
+    students,
+    teacher_is_elite,
+    elite: int,
+    rl_actor: Actor,
+    buffer: ReplayBuffer,
+    optimizer: PerMemberAdam,
+    steps: int,
+    batch_size: int,
+    noise_sharing: str = "independent",
+    noise_per: str = "sample",
+):
     """Distillation (paper, "Distillation Mutation"): `steps` Adam steps of every student on 0.5 * mean((a_student -
     a_teacher)^2) over replay states, then one more batch whose gradient g stays in .grad to steer the mutation.
     Independent noise for teacher and student (authors' code) gives a copy of its own teacher a gradient too. One
@@ -569,8 +609,9 @@ def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor:
         states = buffer.sample(n * batch_size)[0].view(n, batch_size, obs_dim)
         act_dim = rl_actor.action_scale.shape[0]
         teacher_noise = action_noise(n, batch_size, act_dim, noise_per, buffer.device)
-        student_noise = teacher_noise if noise_sharing == "shared" else action_noise(n, batch_size, act_dim, noise_per,
-                                                                             buffer.device)
+        student_noise = (
+            teacher_noise if noise_sharing == "shared" else action_noise(n, batch_size, act_dim, noise_per, buffer.device)
+        )
         with torch.no_grad():
             flat_states, flat_noise = states.view(1, -1, obs_dim), teacher_noise.view(1, n * batch_size, -1)
             rl_actions = rl_actor.sample(flat_states, flat_noise)[0].view_as(teacher_noise)
@@ -610,10 +651,12 @@ class Mutation(NamedTuple):
 
 
 # --mutation: how the students (all but the elites) change after distillation; a new operator: a delta, an entry.
-MUTATIONS = {"distill": Mutation(distill_delta, distills=True),
-             "distill-authors": Mutation(distill_authors_delta, distills=True, log_std_only=True),
-             "gaussian": Mutation(gaussian_delta, distills=False),
-             "none": Mutation(None, distills=True)}  # distillation only
+MUTATIONS = {
+    "distill": Mutation(distill_delta, distills=True),
+    "distill-authors": Mutation(distill_authors_delta, distills=True, log_std_only=True),
+    "gaussian": Mutation(gaussian_delta, distills=False),
+    "none": Mutation(None, distills=True),
+}  # distillation only
 
 
 @torch.no_grad()
@@ -674,8 +717,14 @@ def play_episodes(envs, policy, episodes_per_env=1, frame_budget=None, buffer=No
     return returns, frames, rows
 
 
-def actor_policy(actor: Actor, device, deterministic: bool, members=None, one_member_per_env: bool = False,
-                 generator: Optional[torch.Generator] = None):
+def actor_policy(
+    actor: Actor,
+    device,
+    deterministic: bool,
+    members=None,
+    one_member_per_env: bool = False,
+    generator: Optional[torch.Generator] = None,
+):
     """An Actor as a `play_episodes` policy: env i played by member i, or all by one (noise from `generator`)."""
 
     @torch.no_grad()
@@ -685,8 +734,11 @@ def actor_policy(actor: Actor, device, deterministic: bool, members=None, one_me
         if deterministic:
             chosen = actor.deterministic_action(obs, members)
         else:
-            noise = None if generator is None else torch.randn(
-                *obs.shape[:-1], actor.action_scale.shape[0], generator=generator, device=device)
+            noise = (
+                None
+                if generator is None
+                else torch.randn(*obs.shape[:-1], actor.action_scale.shape[0], generator=generator, device=device)
+            )
             chosen = actor.sample(obs, noise, members)[0]
         return (chosen[:, 0] if one_member_per_env else chosen[0]).cpu().numpy()
 
@@ -703,6 +755,7 @@ def evaluate(actor: Actor, envs, device, members=None) -> float:
 @dataclass
 class Generation:
     """What one generation did, for logging and for the tests of its wiring."""
+
     frames: int
     returns: list
     fitness: np.ndarray
@@ -718,9 +771,17 @@ class Generation:
     mutation_size: torch.Tensor
 
 
-def run_generation(args: Args, population: Actor, sac: EnsembleSAC, buffer: ReplayBuffer,
-                   distill_optimizer: PerMemberAdam, pop_envs, rng: np.random.Generator, frame_budget: int,
-                   device) -> Generation:
+def run_generation(
+    args: Args,
+    population: Actor,
+    sac: EnsembleSAC,
+    buffer: ReplayBuffer,
+    distill_optimizer: PerMemberAdam,
+    pop_envs,
+    rng: np.random.Generator,
+    frame_budget: int,
+    device,
+) -> Generation:
     """Steps (a)-(d) of one generation; the caller counts its frames and pays them in SAC updates (step (f))."""
     # (a) every member plays its episodes with sampled actions; their frames go into the shared buffer (l.7-11)
     member_policy = actor_policy(population, device, deterministic=False, one_member_per_env=True)
@@ -743,18 +804,42 @@ def run_generation(args: Args, population: Actor, sac: EnsembleSAC, buffer: Repl
     teacher_is_elite = rng.random(len(students)) < args.teacher_elite_prob
     first_loss = last_loss = None
     if MUTATIONS[args.mutation].distills:
-        first_loss, last_loss = distill(population, students, teacher_is_elite, elites[0], sac.actor, buffer,
-                                        distill_optimizer, args.distill_steps, args.distill_batch_size,
-                                        args.distill_noise, args.noise_per)
+        first_loss, last_loss = distill(
+            population,
+            students,
+            teacher_is_elite,
+            elites[0],
+            sac.actor,
+            buffer,
+            distill_optimizer,
+            args.distill_steps,
+            args.distill_batch_size,
+            args.distill_noise,
+            args.noise_per,
+        )
     mutation_size = mutate(population, students, args.mutation, args.mutation_scale)
-    return Generation(frames, returns, fitness, q_fitness, elites, survivors, replaced, sources, students,
-                      teacher_is_elite, first_loss, last_loss, mutation_size)
+    return Generation(
+        frames,
+        returns,
+        fitness,
+        q_fitness,
+        elites,
+        survivors,
+        replaced,
+        sources,
+        students,
+        teacher_is_elite,
+        first_loss,
+        last_loss,
+        mutation_size,
+    )
 
 
 # ---------------------------------------------------------------- the training loop (Alg. 1)
 @dataclass
 class LoopState:
     """What the loop carries from one generation to the next; a checkpoint saves and restores it whole."""
+
     frames: int = 0  # environment frames of every actor, the budget's unit (evaluation excluded)
     rl_frames: int = 0
     population_frames: int = 0
@@ -771,7 +856,7 @@ class LoopState:
     last_eval: float = math.nan
 
 
-def pay_owed_updates(sac: EnsembleSAC, state: LoopState, stop: "StopRequest") -> None:
+def pay_owed_updates(sac: EnsembleSAC, state: LoopState, stop: StopRequest) -> None:
     """Step (f): as many SAC updates as the population played frames, with the dynamic batch size (Alg. 1 l.12-22)."""
     while state.owed_updates and stop.signum is None:
         sac.update(state.owed_batch)
@@ -788,21 +873,28 @@ def main(args: Args) -> dict:
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     low, high = env.action_space.low, env.action_space.high
     pop_envs = [make_env(args.env_id, args.seed + 1 + i) for i in range(args.pop_size)]
-    eval_envs = [make_env(args.env_id, args.seed + 10_000 + j, run.video_dir if j == 0 else None)
-                 for j in range(args.eval_episodes)]
+    eval_envs = [
+        make_env(args.env_id, args.seed + 10_000 + j, run.video_dir if j == 0 else None) for j in range(args.eval_episodes)
+    ]
 
     buffer = ReplayBuffer(args.buffer_size, obs_dim, act_dim, args.sigma_history_len, device)  # Alg. 1 l.5
     sac = EnsembleSAC(obs_dim, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
     population, distill_optimizer = None, None
     if args.pop_size:  # Alg. 1 l.4
-        population = Actor(args.pop_size, obs_dim, act_dim, args.actor_hidden, low, high, args.actor_log_std,
-                           args.tanh_correction).to(device)
+        population = Actor(
+            args.pop_size, obs_dim, act_dim, args.actor_hidden, low, high, args.actor_log_std, args.tanh_correction
+        ).to(device)
         distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
     rl_policy = actor_policy(sac.actor, device, deterministic=False)
-    state = LoopState(next_eval=args.eval_freq or math.inf, next_bias=args.bias_eval_freq or math.inf,
-                      next_print=args.print_freq or math.inf, next_checkpoint=args.checkpoint_freq or math.inf)
-    machinery = RunMachinery(args, run, state, sac, buffer, population, distill_optimizer, rng, env, pop_envs,
-                             eval_envs, device)  # a --resume restores every piece of the training state here
+    state = LoopState(
+        next_eval=args.eval_freq or math.inf,
+        next_bias=args.bias_eval_freq or math.inf,
+        next_print=args.print_freq or math.inf,
+        next_checkpoint=args.checkpoint_freq or math.inf,
+    )
+    machinery = RunMachinery(
+        args, run, state, sac, buffer, population, distill_optimizer, rng, env, pop_envs, eval_envs, device
+    )  # a --resume restores every piece of the training state here
 
     pay_owed_updates(sac, state, machinery.stop)  # a run resumed after a signal first pays what it still owed
     machinery.generation_boundary()  # log, checkpoint when due
@@ -810,8 +902,9 @@ def main(args: Args) -> dict:
         # ---- (a)-(d) one generation of the population, once the random phase is over
         gen = None
         if population is not None and state.frames >= args.learning_starts:
-            gen = run_generation(args, population, sac, buffer, distill_optimizer, pop_envs, rng,
-                                 args.total_timesteps - state.frames, device)
+            gen = run_generation(
+                args, population, sac, buffer, distill_optimizer, pop_envs, rng, args.total_timesteps - state.frames, device
+            )
             state.elite, state.generation = gen.elites[0], state.generation + 1
             state.frames, state.population_frames = state.frames + gen.frames, state.population_frames + gen.frames
             machinery.log_generation(gen)
@@ -839,8 +932,9 @@ def main(args: Args) -> dict:
 
         # ---- (f) the updates that pay for the population's frames, with the dynamic batch size
         state.owed_updates = gen.frames if gen else 0
-        state.owed_batch = dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch \
-            else args.batch_size
+        state.owed_batch = (
+            dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch else args.batch_size
+        )
         pay_owed_updates(sac, state, machinery.stop)
         machinery.generation_boundary()  # between generations, no episode half played
     if machinery.stop.signum is not None:  # SIGINT/SIGTERM: checkpoint, then exit with 128 + the signal
@@ -852,25 +946,53 @@ def main(args: Args) -> dict:
 
 # Every numeric flag's legal range: (least, greatest, whether the least itself is excluded); NaN lies in none.
 NUMERIC_RANGES = {
-    **dict.fromkeys(("total_timesteps", "buffer_size", "batch_size", "num_q", "critic_hidden", "critic_layers",
-                     "actor_hidden", "episodes_per_member", "distill_batch_size", "eval_episodes", "policy_frequency",
-                     "tournament_size", "redq_subset", "num_elites"), (1, math.inf, False)),
-    **dict.fromkeys(("pop_size", "distill_steps", "eval_freq", "bias_eval_freq", "threads", "print_freq",
-                     "checkpoint_freq"), (0, math.inf, False)),
-    "sigma_history_len": (2, math.inf, False), "seed": (0, 2 ** 31 - 1, False),
+    **dict.fromkeys(
+        (
+            "total_timesteps",
+            "buffer_size",
+            "batch_size",
+            "num_q",
+            "critic_hidden",
+            "critic_layers",
+            "actor_hidden",
+            "episodes_per_member",
+            "distill_batch_size",
+            "eval_episodes",
+            "policy_frequency",
+            "tournament_size",
+            "redq_subset",
+            "num_elites",
+        ),
+        (1, math.inf, False),
+    ),
+    **dict.fromkeys(
+        ("pop_size", "distill_steps", "eval_freq", "bias_eval_freq", "threads", "print_freq", "checkpoint_freq"),
+        (0, math.inf, False),
+    ),
+    "sigma_history_len": (2, math.inf, False),
+    "seed": (0, 2**31 - 1, False),
     **dict.fromkeys(("policy_lr", "q_lr", "alpha_lr", "distill_lr", "alpha_init"), (0.0, math.inf, True)),
-    **dict.fromkeys(("max_grad_norm", "mutation_scale", "truncation_threshold", "penalty_exponent_hi",
-                     "penalty_exponent_lo"), (0.0, math.inf, False)),
-    **dict.fromkeys(("gamma", "q_fitness_prob", "teacher_elite_prob"), (0.0, 1.0, False)), "tau": (0.0, 1.0, True),
-    "target_frequency": (0, math.inf, False), "learning_starts": (0, math.inf, False),  # this script's own
+    **dict.fromkeys(
+        ("max_grad_norm", "mutation_scale", "truncation_threshold", "penalty_exponent_hi", "penalty_exponent_lo"),
+        (0.0, math.inf, False),
+    ),
+    **dict.fromkeys(("gamma", "q_fitness_prob", "teacher_elite_prob"), (0.0, 1.0, False)),
+    "tau": (0.0, 1.0, True),
+    "target_frequency": (0, math.inf, False),
+    "learning_starts": (0, math.inf, False),  # this script's own
 }
 
 
 def legal_range(name: str) -> str:
     least, greatest, least_excluded = NUMERIC_RANGES[name]
     if greatest == math.inf:
-        return (f"a finite number > {least}" if least_excluded else f"at least {least}" if isinstance(least, int)
-                else f"a finite number >= {least}")
+        return (
+            f"a finite number > {least}"
+            if least_excluded
+            else f"at least {least}"
+            if isinstance(least, int)
+            else f"a finite number >= {least}"
+        )
     kind = "a probability " if name.endswith("_prob") else ""
     return f"{kind}in {'(' if least_excluded else '['}{least}, {greatest}]"
 
@@ -893,8 +1015,10 @@ def validate_args(args: Args) -> None:
     if args.backup == "redq" and args.redq_subset > args.num_q:
         fail(f"--backup redq draws --redq-subset {args.redq_subset} of --num-q {args.num_q} critics: raise --num-q")
     if 0 < args.pop_size <= args.num_elites:
-        fail(f"--pop-size {args.pop_size} with --num-elites {args.num_elites} leaves no student for --mutation "
-             f"{args.mutation}: use --pop-size {args.num_elites + 1} or more, or --pop-size 0 for plain SAC")
+        fail(
+            f"--pop-size {args.pop_size} with --num-elites {args.num_elites} leaves no student for --mutation "
+            f"{args.mutation}: use --pop-size {args.num_elites + 1} or more, or --pop-size 0 for plain SAC"
+        )
 
 
 def fail(message: str) -> None:
@@ -911,6 +1035,7 @@ def compiled(step):
     def run(*inputs) -> dict:
         torch.compiler.cudagraph_mark_step_begin()
         return {key: value.clone() for key, value in graph(*inputs).items()}
+
     return run
 
 
@@ -922,16 +1047,19 @@ def make_env(env_id: str, seed: int, video_dir: Optional[str] = None) -> gym.Env
     except ImportError as error:
         fail(f"--env-id {env_id} needs a missing package ({error}); pip install -r requirements.txt")
     if not isinstance(env.action_space, gym.spaces.Box):
-        fail(f"--env-id {env_id} has a {type(env.action_space).__name__} action space; ERL-TD on SAC needs "
-             f"continuous (Box) actions")
+        fail(
+            f"--env-id {env_id} has a {type(env.action_space).__name__} action space; ERL-TD on SAC needs "
+            f"continuous (Box) actions"
+        )
     if not isinstance(env.observation_space, gym.spaces.Box) or len(env.observation_space.shape) != 1:
         fail(f"--env-id {env_id} does not give flat vector observations; this script is for state inputs")
     env.reset(seed=seed)
     env.action_space.seed(seed)
     if video_dir:
         try:
-            env = gym.wrappers.RecordVideo(env, video_dir, episode_trigger=lambda episode: True, name_prefix="eval",
-                                           disable_logger=True)
+            env = gym.wrappers.RecordVideo(
+                env, video_dir, episode_trigger=lambda episode: True, name_prefix="eval", disable_logger=True
+            )
         except gym.error.DependencyNotInstalled as error:
             fail(f"--capture-video needs moviepy ({error}); pip install moviepy")
     return env
@@ -939,8 +1067,16 @@ def make_env(env_id: str, seed: int, video_dir: Optional[str] = None) -> gym.Env
 
 # ---- checkpoints: models, training state, resume
 SCRIPT = "erltd_continuous.py"
-RESUME_SAFE_FLAGS = ("total_timesteps", "threads", "print_freq", "checkpoint_freq", "save_model", "track",
-                     "wandb_project_name", "wandb_entity")
+RESUME_SAFE_FLAGS = (
+    "total_timesteps",
+    "threads",
+    "print_freq",
+    "checkpoint_freq",
+    "save_model",
+    "track",
+    "wandb_project_name",
+    "wandb_entity",
+)
 
 
 def read_checkpoint(path: str, flag: str) -> dict:
@@ -950,12 +1086,17 @@ def read_checkpoint(path: str, flag: str) -> dict:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # truncated, corrupt, another kind of file, or Python objects that would run code
-        fail(f"{flag} {path} is not a readable checkpoint ({type(error).__name__}): truncated, corrupt, another kind "
-             f"of file, or a pickle that would run code when loaded (refused)")
+        fail(
+            f"{flag} {path} is not a readable checkpoint ({type(error).__name__}): truncated, corrupt, another kind "
+            f"of file, or a pickle that would run code when loaded (refused)"
+        )
     script = ckpt.get("script") if isinstance(ckpt, dict) else None
     if script != SCRIPT:
-        fail(f"{flag} {path} is a checkpoint of {script}: use that script" if isinstance(script, str) else
-             f"{flag} {path} is not a checkpoint of {SCRIPT}")
+        fail(
+            f"{flag} {path} is a checkpoint of {script}: use that script"
+            if isinstance(script, str)
+            else f"{flag} {path} is not a checkpoint of {SCRIPT}"
+        )
     return ckpt
 
 
@@ -972,11 +1113,18 @@ def write_checkpoint(path: str, state: dict) -> None:
 
 def model_state(sac: EnsembleSAC, population: Optional[Actor], elite, obs_dim, act_dim, args: Args) -> dict:
     """What --save-model writes and --evaluate-checkpoint reads; the training checkpoint holds it too."""
-    return {"script": SCRIPT, "args": asdict(args), "obs_dim": obs_dim, "act_dim": act_dim, "elite_index": elite,
-            "action_low": sac.actor.action_bias - sac.actor.action_scale,
-            "action_high": sac.actor.action_bias + sac.actor.action_scale,
-            "rl_actor": sac.actor.state_dict(), "critic": sac.critic.state_dict(),
-            "population": None if population is None else population.state_dict()}
+    return {
+        "script": SCRIPT,
+        "args": asdict(args),
+        "obs_dim": obs_dim,
+        "act_dim": act_dim,
+        "elite_index": elite,
+        "action_low": sac.actor.action_bias - sac.actor.action_scale,
+        "action_high": sac.actor.action_bias + sac.actor.action_scale,
+        "rl_actor": sac.actor.state_dict(),
+        "critic": sac.critic.state_dict(),
+        "population": None if population is None else population.state_dict(),
+    }
 
 
 FILLED_ROWS = {"capacity": "size"}  # a buffer's preallocated rows: the field that counts the filled ones
@@ -1009,14 +1157,20 @@ def training_state(obj, owned: set, path: str) -> dict:
             return type(value)(encode(v, f"{where}[{i}]") for i, v in enumerate(value))
         if isinstance(value, dict):
             return {k: encode(v, f"{where}[{k!r}]") for k, v in value.items()}
-        fail(f"checkpoint: {where} is a {type(value).__name__}, which a checkpoint cannot save; keep it out of the "
-             f"training state (a method or a module field) or make it a tensor, a number or a module")
+        fail(
+            f"checkpoint: {where} is a {type(value).__name__}, which a checkpoint cannot save; keep it out of the "
+            f"training state (a method or a module field) or make it a tensor, a number or a module"
+        )
 
     state = {}
     for name, value in vars(obj).items():
-        if callable(value) and not isinstance(value, (nn.Module, torch.optim.Optimizer)) or isinstance(value, Args) \
-                or id(value) in owned or (isinstance(value, (list, tuple)) and value and all(id(v) in owned
-                                                                                          for v in value)):
+        if (
+            callable(value)
+            and not isinstance(value, (nn.Module, torch.optim.Optimizer))
+            or isinstance(value, Args)
+            or id(value) in owned
+            or (isinstance(value, (list, tuple)) and value and all(id(v) in owned for v in value))
+        ):
             continue  # code, the run's arguments, or a reference to state saved elsewhere
         state[name] = encode(value, f"{path}.{name}")
     return state
@@ -1042,8 +1196,7 @@ def set_training_state(obj, state: dict) -> None:
         elif isinstance(current, torch.Tensor) and saved.shape == current.shape:
             with torch.no_grad():
                 current.copy_(saved)
-        elif isinstance(current, list) and len(current) == len(saved) and all(
-                isinstance(c, torch.Tensor) for c in current):
+        elif isinstance(current, list) and len(current) == len(saved) and all(isinstance(c, torch.Tensor) for c in current):
             for c, s in zip(current, saved):
                 decode(c, s)
         else:
@@ -1067,11 +1220,17 @@ def random_states(rng: np.random.Generator, bias_generator: torch.Generator, env
     """Every random state a run draws from: python, numpy (global and the EA's Generator), torch CPU and CUDA, the
     Q-bias generator, and each environment's np_random and action space."""
     legacy = np.random.get_state()
-    return {"python": random.getstate(), "numpy": (legacy[0], legacy[1].tolist(), *legacy[2:]),
-            "rng": rng.bit_generator.state, "torch": torch.get_rng_state(), "bias": bias_generator.get_state(),
-            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
-            "envs": [(env.unwrapped.np_random.bit_generator.state, env.action_space.np_random.bit_generator.state)
-                     for env in envs]}
+    return {
+        "python": random.getstate(),
+        "numpy": (legacy[0], legacy[1].tolist(), *legacy[2:]),
+        "rng": rng.bit_generator.state,
+        "torch": torch.get_rng_state(),
+        "bias": bias_generator.get_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+        "envs": [
+            (env.unwrapped.np_random.bit_generator.state, env.action_space.np_random.bit_generator.state) for env in envs
+        ],
+    }
 
 
 def set_random_states(states: dict, rng: np.random.Generator, bias_generator: torch.Generator, envs) -> None:
@@ -1098,8 +1257,10 @@ def resumed_args(given: Args) -> tuple:
     saved = {**defaults, **ckpt["args"]}
     for name, value in asdict(given).items():
         if name not in RESUME_SAFE_FLAGS + ("resume", "exp_name") and value != defaults[name] and value != saved[name]:
-            fail(f"--resume: --{name.replace('_', '-')} {value} differs from the run's {saved[name]}; when resuming "
-                 f"only --{', --'.join(f.replace('_', '-') for f in RESUME_SAFE_FLAGS)} may change")
+            fail(
+                f"--resume: --{name.replace('_', '-')} {value} differs from the run's {saved[name]}; when resuming "
+                f"only --{', --'.join(f.replace('_', '-') for f in RESUME_SAFE_FLAGS)} may change"
+            )
     saved.update({name: getattr(given, name) for name in RESUME_SAFE_FLAGS if getattr(given, name) != defaults[name]})
     saved["resume"] = given.resume
     return Args(**saved), ckpt, path
@@ -1143,9 +1304,16 @@ def load_checkpoint(path, device="cpu", flag="checkpoint"):
     None, critic, the run's arguments as a dict). `flag` names the file in the one-line errors."""
     ckpt = read_checkpoint(path, flag)
     args = ckpt["args"]
-    new_actor = lambda n: Actor(n, ckpt["obs_dim"], ckpt["act_dim"], args["actor_hidden"], ckpt["action_low"],
-                                ckpt["action_high"], args["actor_log_std"],
-                                args["tanh_correction"]).to(device)
+    new_actor = lambda n: Actor(
+        n,
+        ckpt["obs_dim"],
+        ckpt["act_dim"],
+        args["actor_hidden"],
+        ckpt["action_low"],
+        ckpt["action_high"],
+        args["actor_log_std"],
+        args["tanh_correction"],
+    ).to(device)
     rl_actor = new_actor(1)
     rl_actor.load_state_dict(ckpt["rl_actor"])
     elite_actor = None
@@ -1154,9 +1322,15 @@ def load_checkpoint(path, device="cpu", flag="checkpoint"):
         population.load_state_dict(ckpt["population"])
         elite_actor = new_actor(1)
         copy_member(elite_actor, 0, population, ckpt["elite_index"])
-    critic = EnsembleCritic(args["num_q"], ckpt["obs_dim"], ckpt["act_dim"], args["critic_hidden"],
-                            args["critic_layers"], args["critic_norm"],
-                            args["critic_activation"]).to(device)
+    critic = EnsembleCritic(
+        args["num_q"],
+        ckpt["obs_dim"],
+        ckpt["act_dim"],
+        args["critic_hidden"],
+        args["critic_layers"],
+        args["critic_norm"],
+        args["critic_activation"],
+    ).to(device)
     critic.load_state_dict(ckpt["critic"])
     return rl_actor, elite_actor, critic, args
 
@@ -1179,8 +1353,9 @@ def q_bias(actor: Actor, critic: EnsembleCritic, env, gamma: float, device, gene
     gamma^h < 0.01 are left out, since their return is truncated (gamma = 1: every state of a cut episode; gamma = 0:
     none). The policy's noise comes from `generator`. Returns (bias, bias / |mean return|) or None."""
     visited = []
-    on_step = lambda ids, obs, next_obs, actions, rewards, terminated: visited.append((obs[0], actions[0], rewards[0],
-                                                                                       terminated[0]))
+    on_step = lambda ids, obs, next_obs, actions, rewards, terminated: visited.append(
+        (obs[0], actions[0], rewards[0], terminated[0])
+    )
     play_episodes([env], actor_policy(actor, device, deterministic=False, generator=generator), on_step=on_step)
     rewards = np.array([v[2] for v in visited])
     returns, g = np.zeros(len(rewards)), 0.0
@@ -1210,14 +1385,23 @@ def take_update_stats(sac: EnsembleSAC) -> dict:
 
 
 def log_generation(writer: SummaryWriter, gen: Generation, generation: int, global_step: int) -> dict:
-    scalars = {"ea/fitness_max": gen.fitness.max(), "ea/fitness_mean": gen.fitness.mean(),
-               "ea/return_max": max(np.mean(r) for r in gen.returns), "ea/q_fitness": gen.q_fitness,
-               "ea/mutation_size": gen.mutation_size.mean(), "ea/mutation_size_min": gen.mutation_size.min(),
-               "ea/generation": generation}
+    scalars = {
+        "ea/fitness_max": gen.fitness.max(),
+        "ea/fitness_mean": gen.fitness.mean(),
+        "ea/return_max": max(np.mean(r) for r in gen.returns),
+        "ea/q_fitness": gen.q_fitness,
+        "ea/mutation_size": gen.mutation_size.mean(),
+        "ea/mutation_size_min": gen.mutation_size.min(),
+        "ea/generation": generation,
+    }
     if gen.distill_loss_last is not None:
-        scalars.update({"ea/distill_loss": gen.distill_loss_last.mean(),
-                        "ea/teacher_is_rl": np.mean(~gen.teacher_is_elite),
-                        "ea/distill_loss_before": gen.distill_loss_first.mean()})
+        scalars.update(
+            {
+                "ea/distill_loss": gen.distill_loss_last.mean(),
+                "ea/teacher_is_rl": np.mean(~gen.teacher_is_elite),
+                "ea/distill_loss_before": gen.distill_loss_first.mean(),
+            }
+        )
     scalars = {key: float(value) for key, value in scalars.items()}
     for key, value in scalars.items():
         writer.add_scalar(key, value, global_step)
@@ -1231,10 +1415,15 @@ def stop_if_not_finite(scalars: dict, frame: int, checkpoint_path: str, checkpoi
     """The NaN guard: a non-finite loss or temperature ends the run in one line; the last checkpoint stays good."""
     for name in GUARDED_LOSSES:
         if name in scalars and not math.isfinite(scalars[name]):
-            kept = "no checkpoint was written yet" if checkpoint_step is None else \
-                f"the last good checkpoint is {checkpoint_path} (frame {checkpoint_step})"
-            fail(f"{name} is {scalars[name]} by frame {frame}: run stopped; {kept}; lower the learning rates "
-                 f"or check the environment's rewards")
+            kept = (
+                "no checkpoint was written yet"
+                if checkpoint_step is None
+                else f"the last good checkpoint is {checkpoint_path} (frame {checkpoint_step})"
+            )
+            fail(
+                f"{name} is {scalars[name]} by frame {frame}: run stopped; {kept}; lower the learning rates "
+                f"or check the environment's rewards"
+            )
 
 
 def start_tracking(args: Args, run_name: str, run_dir: str):
@@ -1246,9 +1435,17 @@ def start_tracking(args: Args, run_name: str, run_dir: str):
 
     import wandb  # present: validate_args checked
 
-    return wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
-                      config=asdict(args), name=run_name, id=re.sub(r"[^A-Za-z0-9_-]", "-", run_name)[-128:],
-                      resume="allow", dir=run_dir, save_code=True)
+    return wandb.init(
+        project=args.wandb_project_name,
+        entity=args.wandb_entity,
+        sync_tensorboard=True,
+        config=asdict(args),
+        name=run_name,
+        id=re.sub(r"[^A-Za-z0-9_-]", "-", run_name)[-128:],
+        resume="allow",
+        dir=run_dir,
+        save_code=True,
+    )
 
 
 def finish_tracking(tracking, video_dir: Optional[str]) -> None:
@@ -1289,8 +1486,9 @@ def provenance(device) -> dict:
 
     def git(*words):
         try:
-            return subprocess.run(["git", "-C", here, *words], capture_output=True, text=True, timeout=30,
-                                  check=True).stdout.strip()
+            return subprocess.run(
+                ["git", "-C", here, *words], capture_output=True, text=True, timeout=30, check=True
+            ).stdout.strip()
         except (OSError, subprocess.SubprocessError):
             return None  # a copied script, outside a checkout
 
@@ -1308,14 +1506,20 @@ def provenance(device) -> dict:
     if os.path.isfile("/proc/cpuinfo"):
         with open("/proc/cpuinfo") as f:
             cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), None)
-    return {"commit": commit, "dirty": None if commit is None else bool(git("status", "--porcelain",
-                                                                         "--untracked-files=no")),
-            "script": os.path.basename(__file__), "script_sha256": script_sha256, "python": platform.python_version(),
-            **{name: version(name) for name in ("torch", "mujoco", "gymnasium", "dm_control", "numpy")},
-            "packages_sha256": hashlib.sha256("\n".join(frozen).encode()).hexdigest(),
-            "cpu": cpu or platform.processor() or None, "cpus": os.cpu_count(),
-            "gpu": torch.cuda.get_device_name(device) if torch.device(device).type == "cuda" else None,
-            "threads": torch.get_num_threads(), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    return {
+        "commit": commit,
+        "dirty": None if commit is None else bool(git("status", "--porcelain", "--untracked-files=no")),
+        "script": os.path.basename(__file__),
+        "script_sha256": script_sha256,
+        "python": platform.python_version(),
+        **{name: version(name) for name in ("torch", "mujoco", "gymnasium", "dm_control", "numpy")},
+        "packages_sha256": hashlib.sha256("\n".join(frozen).encode()).hexdigest(),
+        "cpu": cpu or platform.processor() or None,
+        "cpus": os.cpu_count(),
+        "gpu": torch.cuda.get_device_name(device) if torch.device(device).type == "cuda" else None,
+        "threads": torch.get_num_threads(),
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
 
 
 def record_provenance(run_dir: str, device, resumed_at: Optional[int]) -> None:
@@ -1334,6 +1538,7 @@ def record_provenance(run_dir: str, device, resumed_at: Optional[int]) -> None:
 @dataclass
 class Run:
     """Where a run lives: its name and folder, its checkpoint's path, and the checkpoint it resumes (or None)."""
+
     name: str
     dir: str
     checkpoint_path: str
@@ -1357,8 +1562,11 @@ def start_run(args: Args):
         run_dir = os.path.join(args.log_dir, run_name)
         checkpoint_path = os.path.join(run_dir, "checkpoint.pt")
     if args.learning_starts >= args.total_timesteps:
-        print(f"note: --learning-starts {args.learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
-              f"plays random actions only (one update at most, at its last frame)", flush=True)
+        print(
+            f"note: --learning-starts {args.learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
+            f"plays random actions only (one update at most, at its last frame)",
+            flush=True,
+        )
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
@@ -1389,9 +1597,21 @@ class RunMachinery:
     """Everything around the algorithm's loop: TensorBoard and wandb, the evaluation, Q-bias and progress schedules,
     the NaN guard, signals, checkpoints and --resume, and the final summary."""
 
-    def __init__(self, args: Args, run: Run, state: LoopState, sac: EnsembleSAC, buffer: ReplayBuffer,
-                 population: Optional[Actor], distill_optimizer: Optional[PerMemberAdam], rng: np.random.Generator,
-                 env, pop_envs, eval_envs, device):
+    def __init__(
+        self,
+        args: Args,
+        run: Run,
+        state: LoopState,
+        sac: EnsembleSAC,
+        buffer: ReplayBuffer,
+        population: Optional[Actor],
+        distill_optimizer: Optional[PerMemberAdam],
+        rng: np.random.Generator,
+        env,
+        pop_envs,
+        eval_envs,
+        device,
+    ):
         self.args, self.run, self.state, self.sac, self.buffer, self.device = args, run, state, sac, buffer, device
         self.population, self.distill_optimizer = population, distill_optimizer
         self.rng, self.eval_envs = rng, eval_envs
@@ -1408,8 +1628,9 @@ class RunMachinery:
         # a resume drops what the stopped process logged after its checkpoint (steps past its frame), no more
         self.writer = SummaryWriter(run.dir, purge_step=state.frames + 1 if run.ckpt is not None else None)
         if run.ckpt is None:
-            self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(
-                f"|{k}|{v}|" for k, v in vars(args).items()))
+            self.writer.add_text(
+                "hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items())
+            )
         self.start = (state.frames, time.time())  # frames/s of this process's frames (a resumed run's too)
         self.learning_phase_start = None  # (frames, seconds) at the first frame of the learning phase: learning_sps
         self.learning_mark, self.boundary_mark = None, None  # generation boundaries of the learning phase: progress
@@ -1427,17 +1648,26 @@ class RunMachinery:
 
     def saved_objects(self) -> dict:
         """What holds the training state, found in each by training_state: learner, buffer, population, optimiser."""
-        objects = {"learner": self.sac, "buffer": self.buffer, "population": self.population,
-                   "distill_optimizer": self.distill_optimizer}
+        objects = {
+            "learner": self.sac,
+            "buffer": self.buffer,
+            "population": self.population,
+            "distill_optimizer": self.distill_optimizer,
+        }
         return {name: obj for name, obj in objects.items() if obj is not None}
 
     def save(self) -> None:
         objects = self.saved_objects()
         owned = owned_by_saved(objects.values())
-        write_checkpoint(self.run.checkpoint_path, {
-            **self.models(), "loop": asdict(self.state),
-            "training_state": {name: training_state(obj, owned, name) for name, obj in objects.items()},
-            "random_states": random_states(self.rng, self.bias_generator, self.all_envs)})
+        write_checkpoint(
+            self.run.checkpoint_path,
+            {
+                **self.models(),
+                "loop": asdict(self.state),
+                "training_state": {name: training_state(obj, owned, name) for name, obj in objects.items()},
+                "random_states": random_states(self.rng, self.bias_generator, self.all_envs),
+            },
+        )
 
     def guard(self, scalars: dict) -> None:
         stop_if_not_finite(scalars, self.state.frames, self.run.checkpoint_path, self.state.checkpoint_frame)
@@ -1467,8 +1697,7 @@ class RunMachinery:
                 writer.add_scalar("charts/dynamic_batch_size", state.owed_batch, state.frames)
             self.guard(stats)
         if state.frames > self.start[0]:
-            writer.add_scalar("charts/SPS", int((state.frames - self.start[0]) / (time.time() - self.start[1])),
-                              state.frames)
+            writer.add_scalar("charts/SPS", int((state.frames - self.start[0]) / (time.time() - self.start[1])), state.frames)
         self.boundary_mark = (state.frames, time.time())
         if self.learning_mark is None and state.frames >= args.learning_starts:
             self.learning_mark = self.boundary_mark
@@ -1483,8 +1712,11 @@ class RunMachinery:
         """SIGINT/SIGTERM, seen at a generation boundary: checkpoint, say how to resume, exit with 128 + signal."""
         self.state.checkpoint_frame = self.state.frames
         self.save()
-        print(f"interrupted at frame {self.state.frames}; resume with: python {SCRIPT} --resume {self.run.dir}",
-              file=sys.stderr, flush=True)
+        print(
+            f"interrupted at frame {self.state.frames}; resume with: python {SCRIPT} --resume {self.run.dir}",
+            file=sys.stderr,
+            flush=True,
+        )
         self.writer.close()
         finish_tracking(self.tracking, None)
         self.stop.restore()
@@ -1495,14 +1727,14 @@ class RunMachinery:
         args, state, writer, sac, population = self.args, self.state, self.writer, self.sac, self.population
         if self.learning_phase_start is None and state.frames >= args.learning_starts:
             self.learning_phase_start = (state.frames, time.time())
-        if state.frames >= state.next_eval or (final and (not state.eval_history
-                                                          or state.eval_history[-1]["frames"] != state.frames)):
+        if state.frames >= state.next_eval or (
+            final and (not state.eval_history or state.eval_history[-1]["frames"] != state.frames)
+        ):
             record = {"frames": state.frames, "rl_return": evaluate(sac.actor, self.eval_envs, self.device)}
             if state.elite is not None:
                 record["elite_return"] = evaluate(population, self.eval_envs, self.device, members=[state.elite])
                 writer.add_scalar("eval/elite_return", record["elite_return"], state.frames)
-                writer.add_scalar("eval/elite_beats_rl", float(record["elite_return"] > record["rl_return"]),
-                                  state.frames)
+                writer.add_scalar("eval/elite_beats_rl", float(record["elite_return"] > record["rl_return"]), state.frames)
             record["return"] = state.last_eval = max(record["rl_return"], record.get("elite_return", -math.inf))
             writer.add_scalar("eval/rl_return", record["rl_return"], state.frames)
             writer.add_scalar("eval/return", record["return"], state.frames)  # the max, as ERL-Re2 reports
@@ -1517,8 +1749,10 @@ class RunMachinery:
             while state.next_bias <= state.frames:
                 state.next_bias += args.bias_eval_freq
         if state.frames >= state.next_print:
-            print(progress_line(state.frames, args.total_timesteps, state.last_eval, self.learning_mark,
-                                self.boundary_mark), flush=True)
+            print(
+                progress_line(state.frames, args.total_timesteps, state.last_eval, self.learning_mark, self.boundary_mark),
+                flush=True,
+            )
             while state.next_print <= state.frames:
                 state.next_print += args.print_freq
 
@@ -1530,9 +1764,17 @@ class RunMachinery:
         if self.learning_phase_start is not None and state.frames > self.learning_phase_start[0]:
             learning_sps = (state.frames - self.learning_phase_start[0]) / (time.time() - self.learning_phase_start[1])
         self.evaluate_and_report(final=True)
-        summary = {"frames": state.frames, "rl_frames": state.rl_frames, "population_frames": state.population_frames,
-                   "generations": state.generation, "updates": self.sac.num_updates, "learning_sps": learning_sps,
-                   "final_return": state.last_eval, "eval_history": state.eval_history, "run_name": self.run.name}
+        summary = {
+            "frames": state.frames,
+            "rl_frames": state.rl_frames,
+            "population_frames": state.population_frames,
+            "generations": state.generation,
+            "updates": self.sac.num_updates,
+            "learning_sps": learning_sps,
+            "final_return": state.last_eval,
+            "eval_history": state.eval_history,
+            "run_name": self.run.name,
+        }
         if args.save_model:
             path = os.path.join(self.run.dir, "erltd.pt")
             write_checkpoint(path, self.models())

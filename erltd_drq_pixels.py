@@ -203,9 +203,17 @@ class Encoder(nn.Module):
 
     def __init__(self, in_channels: int, image_size: int):
         super().__init__()
-        self.convs = nn.Sequential(nn.Conv2d(in_channels, 32, 3, stride=2), nn.ReLU(),
-                                   nn.Conv2d(32, 32, 3, stride=1), nn.ReLU(), nn.Conv2d(32, 32, 3, stride=1), nn.ReLU(),
-                                   nn.Conv2d(32, 32, 3, stride=1), nn.ReLU(), nn.Flatten())
+        self.convs = nn.Sequential(
+            nn.Conv2d(in_channels, 32, 3, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(32, 32, 3, stride=1),
+            nn.ReLU(),
+            nn.Conv2d(32, 32, 3, stride=1),
+            nn.ReLU(),
+            nn.Conv2d(32, 32, 3, stride=1),
+            nn.ReLU(),
+            nn.Flatten(),
+        )
         side = (image_size - 3) // 2 + 1 - 6
         self.out_dim = 32 * side * side
 
@@ -250,8 +258,7 @@ class Actor(nn.Module):
     Linear-LayerNorm-tanh embedding: n = 1 for the RL actor, n = M for the population, so one batched forward acts
     for every member. Inputs and outputs are [n, batch, dim]."""
 
-    def __init__(self, n: int, feature_in: int, act_dim: int, hidden: int, action_low, action_high,
-                 feature_dim: int = 50):
+    def __init__(self, n: int, feature_in: int, act_dim: int, hidden: int, action_low, action_high, feature_dim: int = 50):
         super().__init__()
         self.embed = EnsembleLinear(n, feature_in, feature_dim)
         self.embed_norm_weight = nn.Parameter(torch.ones(n, 1, feature_dim))
@@ -310,8 +317,7 @@ def drq_init(module: nn.Module) -> None:
     for m in module.modules():
         if isinstance(m, nn.Conv2d):
             m.weight.zero_()
-            nn.init.orthogonal_(m.weight[:, :, m.kernel_size[0] // 2, m.kernel_size[1] // 2],
-                                nn.init.calculate_gain("relu"))
+            nn.init.orthogonal_(m.weight[:, :, m.kernel_size[0] // 2, m.kernel_size[1] // 2], nn.init.calculate_gain("relu"))
             m.bias.zero_()
         elif isinstance(m, nn.Linear):
             nn.init.orthogonal_(m.weight)
@@ -340,8 +346,17 @@ class FrameStackReplayBuffer:
     indices of the frames of its observation and next observation. Every transition also carries its own ring of the
     last L ensemble spreads sigma, zero at insertion (Alg. 1 l.10-11), advanced each time it is sampled."""
 
-    def __init__(self, capacity: int, frame_shape, frame_stack: int, act_dim: int, history_len: int, device,
-                 episode_steps: int, writers: int = 1):
+    def __init__(
+        self,
+        capacity: int,
+        frame_shape,
+        frame_stack: int,
+        act_dim: int,
+        history_len: int,
+        device,
+        episode_steps: int,
+        writers: int = 1,
+    ):
         self.capacity, self.history_len, self.device, self.stack = capacity, history_len, device, frame_stack
         # a live transition's frames are never overwritten: one frame per transition, one more per episode start,
         # and for each of the `writers` envs that add side by side a partial stack, an episode start and a margin
@@ -434,8 +449,9 @@ def truncated_variance_penalty(sigma, history_std, threshold=0.28, exponent_hi=0
 
 def tv_backup(q_next, sigma, history_std, args, subset):
     """TV, the paper's backup, eq. (3)-(4): the ensemble mean less the truncated penalty."""
-    penalty = truncated_variance_penalty(sigma, history_std, args.truncation_threshold, args.penalty_exponent_hi,
-                                         args.penalty_exponent_lo)
+    penalty = truncated_variance_penalty(
+        sigma, history_std, args.truncation_threshold, args.penalty_exponent_hi, args.penalty_exponent_lo
+    )
     return q_next.mean(0) - penalty, penalty
 
 
@@ -476,16 +492,18 @@ class EnsembleDrQ:
     trained on the truncated-variance target, the target averaged over `num_augmentations` shifts of s' and the
     critic loss summed over as many shifts of s (DrQ's K = M = 2)."""
 
-    def __init__(self, obs_shape, act_dim, action_low, action_high, args: Args, buffer: FrameStackReplayBuffer,
-                 device):
+    def __init__(self, obs_shape, act_dim, action_low, action_high, args: Args, buffer: FrameStackReplayBuffer, device):
         self.args, self.buffer = args, buffer
-        self.critic = EnsembleCritic(args.num_q, obs_shape, act_dim, args.critic_hidden, args.critic_layers,
-                                     args.feature_dim).to(device)
-        self.critic_target = EnsembleCritic(args.num_q, obs_shape, act_dim, args.critic_hidden, args.critic_layers,
-                                            args.feature_dim).to(device)
+        self.critic = EnsembleCritic(
+            args.num_q, obs_shape, act_dim, args.critic_hidden, args.critic_layers, args.feature_dim
+        ).to(device)
+        self.critic_target = EnsembleCritic(
+            args.num_q, obs_shape, act_dim, args.critic_hidden, args.critic_layers, args.feature_dim
+        ).to(device)
         self.critic_target.load_state_dict(self.critic.state_dict())
-        self.actor = Actor(1, self.critic.encoder.out_dim, act_dim, args.actor_hidden, action_low, action_high,
-                           args.feature_dim).to(device)
+        self.actor = Actor(
+            1, self.critic.encoder.out_dim, act_dim, args.actor_hidden, action_low, action_high, args.feature_dim
+        ).to(device)
         if args.init == "orthogonal":
             for module in (self.critic, self.actor):
                 drq_init(module)
@@ -573,10 +591,14 @@ class EnsembleDrQ:
         if args.max_grad_norm:
             nn.utils.clip_grad_norm_(self.critic.parameters(), args.max_grad_norm, foreach=True)
         self.critic_optimizer.step()
-        return {"losses/qf_loss": critic_loss.detach(), "losses/qf_values": q_mean,
-                "q/sigma_mean": sigma.mean(), "q/penalty_mean": torch.stack(penalties).mean(),
-                "q/truncation_fraction": (history_std > args.truncation_threshold).float().mean(),
-                "q/sigma_history_std": history_std.mean()}, actor_obs
+        return {
+            "losses/qf_loss": critic_loss.detach(),
+            "losses/qf_values": q_mean,
+            "q/sigma_mean": sigma.mean(),
+            "q/penalty_mean": torch.stack(penalties).mean(),
+            "q/truncation_fraction": (history_std > args.truncation_threshold).float().mean(),
+            "q/sigma_history_std": history_std.mean(),
+        }, actor_obs
 
     def actor_and_alpha_step(self, obs) -> dict:
         """Alg. 1 l.21: an actor and a temperature step (towards -|A|) in one backward pass: no shared parameter."""
@@ -624,8 +646,8 @@ class PerMemberAdam:
             g = p.grad[members]
             m[members] = beta1 * m[members] + (1 - beta1) * g
             v[members] = beta2 * v[members] + (1 - beta2) * g * g
-            m_hat = m[members] / (1 - beta1 ** t).view(shape)
-            v_hat = v[members] / (1 - beta2 ** t).view(shape)
+            m_hat = m[members] / (1 - beta1**t).view(shape)
+            v_hat = v[members] / (1 - beta2**t).view(shape)
             p[members] -= self.lr * m_hat / (v_hat.sqrt() + self.eps)
 
 
@@ -655,9 +677,19 @@ def refill_population(population: Actor, rl_actor: Actor, elites, replaced, opti
     return sources
 
 
-def distill(population: Actor, students, teacher_is_elite, elite: int, rl_actor: Actor,
-            buffer: FrameStackReplayBuffer, optimizer: PerMemberAdam, steps: int, batch_size: int, encode,
-            noise_sharing: str = "independent"):
+def distill(
+    population: Actor,
+    students,
+    teacher_is_elite,
+    elite: int,
+    rl_actor: Actor,
+    buffer: FrameStackReplayBuffer,
+    optimizer: PerMemberAdam,
+    steps: int,
+    batch_size: int,
+    encode,
+    noise_sharing: str = "independent",
+):
     """Distillation (paper, "Distillation Mutation"): `steps` Adam steps of every student on 0.5 * mean((a_student -
     a_teacher)^2) over replay states, then one more batch whose gradient g stays in .grad to steer the mutation.
     Independent noise for teacher and student (authors' code) gives a copy of its own teacher a gradient too. All
@@ -712,10 +744,12 @@ class Mutation(NamedTuple):
 
 
 # --mutation: how the students (all but the elites) change after distillation; a new operator: a delta, an entry.
-MUTATIONS = {"distill": Mutation(distill_delta, distills=True),
-             "distill-authors": Mutation(distill_authors_delta, distills=True, log_std_only=True),
-             "gaussian": Mutation(gaussian_delta, distills=False),
-             "none": Mutation(None, distills=True)}  # distillation only
+MUTATIONS = {
+    "distill": Mutation(distill_delta, distills=True),
+    "distill-authors": Mutation(distill_authors_delta, distills=True, log_std_only=True),
+    "gaussian": Mutation(gaussian_delta, distills=False),
+    "none": Mutation(None, distills=True),
+}  # distillation only
 
 
 @torch.no_grad()
@@ -742,15 +776,32 @@ class DMCPixels:
     info): a last step with discount 0 is a terminal state (terminated), any other last step or the
     `episode_steps`-th agent step a time-out (truncated, the target bootstraps)."""
 
-    def __init__(self, env_id: str, seed: int, action_repeat: int = 0, frame_stack: int = 3, size: int = 84,
-                 fast_render: bool = False, extra_agent_steps: int = 0):
+    def __init__(
+        self,
+        env_id: str,
+        seed: int,
+        action_repeat: int = 0,
+        frame_stack: int = 3,
+        size: int = 84,
+        fast_render: bool = False,
+        extra_agent_steps: int = 0,
+    ):
         domain, task = parse_env_id(env_id)
         self.env = import_suite().load(domain, task, task_kwargs={"random": seed})
         if extra_agent_steps:  # the Q-bias env: its episodes run on past the time limit (Monte-Carlo tails)
             limit = getattr(self.env, "_step_limit", math.inf)
-            self.env = import_suite().load(domain, task, task_kwargs={"random": seed, "time_limit": (
-                (limit if math.isfinite(limit) else 1000) + extra_agent_steps * (action_repeat or ACTION_REPEAT.get(
-                    domain, 1))) * self.env.control_timestep()})
+            self.env = import_suite().load(
+                domain,
+                task,
+                task_kwargs={
+                    "random": seed,
+                    "time_limit": (
+                        (limit if math.isfinite(limit) else 1000)
+                        + extra_agent_steps * (action_repeat or ACTION_REPEAT.get(domain, 1))
+                    )
+                    * self.env.control_timestep(),
+                },
+            )
         self.action_repeat = action_repeat or ACTION_REPEAT.get(domain, 1)
         self.size, self.camera_id = size, CAMERA_ID.get(domain, 0)
         spec = self.env.action_spec()
@@ -795,7 +846,6 @@ class DMCPixels:
         self.env.close()
 
 
-
 # ---------------------------------------------------------------- rollouts and evaluation
 def play_episodes(envs, policy, episodes_per_env=1, step_budget=None, buffer=None, on_step=None):
     """Step all `envs` side by side until each has finished `episodes_per_env` episodes or `step_budget` agent
@@ -825,13 +875,19 @@ def play_episodes(envs, policy, episodes_per_env=1, step_budget=None, buffer=Non
         steps += active.size
         running[active] += rewards[active]
         if buffer is not None:
-            added = buffer.add(obs[active], next_obs[active], actions[active], rewards[active], terminated[active],
-                               first[active], active.tolist())
+            added = buffer.add(
+                obs[active],
+                next_obs[active],
+                actions[active],
+                rewards[active],
+                terminated[active],
+                first[active],
+                active.tolist(),
+            )
             for i, row in zip(active, added):
                 rows[i].append(row)
         if on_step is not None:
-            on_step(active, obs[active], next_obs[active], actions[active], rewards[active], terminated[active],
-                    first[active])
+            on_step(active, obs[active], next_obs[active], actions[active], rewards[active], terminated[active], first[active])
         first[active] = False
         for i in active[done[active]]:
             returns[i].append(running[i])
@@ -845,8 +901,15 @@ def play_episodes(envs, policy, episodes_per_env=1, step_budget=None, buffer=Non
     return returns, steps, rows
 
 
-def actor_policy(actor: Actor, encode, device, deterministic: bool, members=None, one_member_per_env: bool = False,
-                 generator: Optional[torch.Generator] = None):
+def actor_policy(
+    actor: Actor,
+    encode,
+    device,
+    deterministic: bool,
+    members=None,
+    one_member_per_env: bool = False,
+    generator: Optional[torch.Generator] = None,
+):
     """Wrap an Actor as a `play_episodes` policy on pixels: one encoder pass for all envs, then env i is played by
     member i, or all envs by one actor. Sampled actions draw their noise from `generator` when one is given
     (diagnostics), else from torch's global state."""
@@ -858,8 +921,11 @@ def actor_policy(actor: Actor, encode, device, deterministic: bool, members=None
         if deterministic:
             chosen = actor.deterministic_action(features, members)
         else:
-            noise = None if generator is None else torch.randn(
-                *features.shape[:-1], actor.action_scale.shape[0], generator=generator, device=device)
+            noise = (
+                None
+                if generator is None
+                else torch.randn(*features.shape[:-1], actor.action_scale.shape[0], generator=generator, device=device)
+            )
             chosen = actor.sample(features, noise, members)[0]
         return (chosen[:, 0] if one_member_per_env else chosen[0]).cpu().numpy()
 
@@ -876,6 +942,7 @@ def evaluate(actor: Actor, encode, envs, device, members=None) -> float:
 @dataclass
 class Generation:
     """What one generation did, for logging and for the tests of its wiring (`steps`: agent steps played)."""
+
     steps: int
     returns: list
     fitness: np.ndarray
@@ -891,9 +958,17 @@ class Generation:
     mutation_size: torch.Tensor
 
 
-def run_generation(args: Args, population: Actor, drq: EnsembleDrQ, buffer: FrameStackReplayBuffer,
-                   distill_optimizer: PerMemberAdam, pop_envs, rng: np.random.Generator, step_budget: int,
-                   device) -> Generation:
+def run_generation(
+    args: Args,
+    population: Actor,
+    drq: EnsembleDrQ,
+    buffer: FrameStackReplayBuffer,
+    distill_optimizer: PerMemberAdam,
+    pop_envs,
+    rng: np.random.Generator,
+    step_budget: int,
+    device,
+) -> Generation:
     """Steps (a)-(d) of one generation; the caller counts its frames (agent steps times the action repeat) and
     pays its agent steps in DrQ updates (step (f))."""
     # (a) every member plays its episodes with sampled actions; their frames go into the shared buffer (l.7-11)
@@ -907,8 +982,13 @@ def run_generation(args: Args, population: Actor, drq: EnsembleDrQ, buffer: Fram
         with torch.no_grad():
             for member, member_rows in enumerate(rows):
                 if member_rows:
-                    q = torch.cat([drq.critic(buffer.stacked(buffer.obs_frames[chunk.cpu()]), buffer.actions[chunk])
-                                   for chunk in torch.stack(member_rows).split(256)], 1)
+                    q = torch.cat(
+                        [
+                            drq.critic(buffer.stacked(buffer.obs_frames[chunk.cpu()]), buffer.actions[chunk])
+                            for chunk in torch.stack(member_rows).split(256)
+                        ],
+                        1,
+                    )
                     fitness[member] += float(q.mean())
     # (c) rank, keep the elites, tournament selection, refill with copies of elite and RL actor (l.24-25)
     elites, survivors, replaced = select_next_generation(fitness, args.num_elites, args.tournament_size, rng)
@@ -918,18 +998,42 @@ def run_generation(args: Args, population: Actor, drq: EnsembleDrQ, buffer: Fram
     teacher_is_elite = rng.random(len(students)) < args.teacher_elite_prob
     first_loss = last_loss = None
     if MUTATIONS[args.mutation].distills:
-        first_loss, last_loss = distill(population, students, teacher_is_elite, elites[0], drq.actor, buffer,
-                                        distill_optimizer, args.distill_steps, args.distill_batch_size, drq.encode,
-                                        args.distill_noise)
+        first_loss, last_loss = distill(
+            population,
+            students,
+            teacher_is_elite,
+            elites[0],
+            drq.actor,
+            buffer,
+            distill_optimizer,
+            args.distill_steps,
+            args.distill_batch_size,
+            drq.encode,
+            args.distill_noise,
+        )
     mutation_size = mutate(population, students, args.mutation, args.mutation_scale)
-    return Generation(steps, returns, fitness, q_fitness, elites, survivors, replaced, sources, students,
-                      teacher_is_elite, first_loss, last_loss, mutation_size)
+    return Generation(
+        steps,
+        returns,
+        fitness,
+        q_fitness,
+        elites,
+        survivors,
+        replaced,
+        sources,
+        students,
+        teacher_is_elite,
+        first_loss,
+        last_loss,
+        mutation_size,
+    )
 
 
 # ---------------------------------------------------------------- the training loop (Alg. 1)
 @dataclass
 class LoopState:
     """What the loop carries from one generation to the next; a checkpoint saves and restores it whole."""
+
     frames: int = 0  # environment frames of every actor (agent steps x action repeat), the budget's unit
     rl_frames: int = 0
     population_frames: int = 0
@@ -946,7 +1050,7 @@ class LoopState:
     last_eval: float = math.nan
 
 
-def pay_owed_updates(drq: EnsembleDrQ, state: LoopState, stop: "StopRequest") -> None:
+def pay_owed_updates(drq: EnsembleDrQ, state: LoopState, stop: StopRequest) -> None:
     """Step (f): as many DrQ updates as the population played agent steps, with the dynamic batch size (Alg. 1
     l.12-22)."""
     while state.owed_updates and stop.signum is None:
@@ -966,25 +1070,50 @@ def main(args: Args) -> dict:
     low, high = env.action_low, env.action_high
     learning_starts = 1000 * repeat if args.learning_starts < 0 else args.learning_starts  # DrQ: 1000 agent steps
     pop_envs = [make_env(args, args.seed + 1 + i) for i in range(args.pop_size)]
-    eval_envs = [make_env(args, args.seed + 10_000 + j, run.video_dir if j == 0 else None)
-                 for j in range(args.eval_episodes)]
+    eval_envs = [make_env(args, args.seed + 10_000 + j, run.video_dir if j == 0 else None) for j in range(args.eval_episodes)]
 
-    buffer = FrameStackReplayBuffer(args.buffer_size, (3, args.image_size, args.image_size), args.frame_stack,
-                                    act_dim, args.sigma_history_len, device, env.episode_steps,
-                                    writers=max(args.pop_size, 1))  # Alg. 1 l.5
+    buffer = FrameStackReplayBuffer(
+        args.buffer_size,
+        (3, args.image_size, args.image_size),
+        args.frame_stack,
+        act_dim,
+        args.sigma_history_len,
+        device,
+        env.episode_steps,
+        writers=max(args.pop_size, 1),
+    )  # Alg. 1 l.5
     drq = EnsembleDrQ(obs_shape, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
     population, distill_optimizer = None, None
     if args.pop_size:  # Alg. 1 l.4: actor heads on the shared conv trunk
-        population = Actor(args.pop_size, drq.critic.encoder.out_dim, act_dim, args.actor_hidden, low, high,
-                           args.feature_dim).to(device)
+        population = Actor(
+            args.pop_size, drq.critic.encoder.out_dim, act_dim, args.actor_hidden, low, high, args.feature_dim
+        ).to(device)
         if args.init == "orthogonal":
             drq_init(population)
         distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
     rl_policy = actor_policy(drq.actor, drq.encode, device, deterministic=False)
-    state = LoopState(next_eval=args.eval_freq or math.inf, next_bias=args.bias_eval_freq or math.inf,
-                      next_print=args.print_freq or math.inf, next_checkpoint=args.checkpoint_freq or math.inf)
-    machinery = RunMachinery(args, run, state, drq, buffer, population, distill_optimizer, rng, env, pop_envs,
-                             eval_envs, obs_shape, learning_starts, device)  # a --resume restores the state here
+    state = LoopState(
+        next_eval=args.eval_freq or math.inf,
+        next_bias=args.bias_eval_freq or math.inf,
+        next_print=args.print_freq or math.inf,
+        next_checkpoint=args.checkpoint_freq or math.inf,
+    )
+    machinery = RunMachinery(
+        args,
+        run,
+        state,
+        drq,
+        buffer,
+        population,
+        distill_optimizer,
+        rng,
+        env,
+        pop_envs,
+        eval_envs,
+        obs_shape,
+        learning_starts,
+        device,
+    )  # a --resume restores the state here
 
     pay_owed_updates(drq, state, machinery.stop)  # a run resumed after a signal first pays what it still owed
     machinery.generation_boundary()  # log, checkpoint when due
@@ -992,8 +1121,17 @@ def main(args: Args) -> dict:
         # ---- (a)-(d) one generation of the population, once the random phase is over
         gen = None
         if population is not None and state.frames >= learning_starts:
-            gen = run_generation(args, population, drq, buffer, distill_optimizer, pop_envs, rng,
-                                 math.ceil((args.total_timesteps - state.frames) / repeat), device)
+            gen = run_generation(
+                args,
+                population,
+                drq,
+                buffer,
+                distill_optimizer,
+                pop_envs,
+                rng,
+                math.ceil((args.total_timesteps - state.frames) / repeat),
+                device,
+            )
             state.elite, state.generation = gen.elites[0], state.generation + 1
             state.frames += gen.steps * repeat
             state.population_frames += gen.steps * repeat
@@ -1021,8 +1159,9 @@ def main(args: Args) -> dict:
 
         # ---- (f) the updates that pay for the population's agent steps, with the dynamic batch size
         state.owed_updates = gen.steps if gen else 0
-        state.owed_batch = dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch \
-            else args.batch_size
+        state.owed_batch = (
+            dynamic_batch_size(buffer.size, buffer.capacity, args.batch_size) if args.dynamic_batch else args.batch_size
+        )
         pay_owed_updates(drq, state, machinery.stop)
         machinery.generation_boundary()  # between generations, no episode half played
     if machinery.stop.signum is not None:  # SIGINT/SIGTERM: checkpoint, then exit with 128 + the signal
@@ -1034,18 +1173,41 @@ def main(args: Args) -> dict:
 
 # Every numeric flag's legal range: (least, greatest, whether the least itself is excluded); NaN lies in none.
 NUMERIC_RANGES = {
-    **dict.fromkeys(("total_timesteps", "buffer_size", "batch_size", "num_q", "critic_hidden", "critic_layers",
-                     "actor_hidden", "episodes_per_member", "distill_batch_size", "eval_episodes", "policy_frequency",
-                     "tournament_size", "redq_subset", "num_elites"), (1, math.inf, False)),
-    **dict.fromkeys(("pop_size", "distill_steps", "eval_freq", "bias_eval_freq", "threads", "print_freq",
-                     "checkpoint_freq"), (0, math.inf, False)),
-    "sigma_history_len": (2, math.inf, False), "seed": (0, 2 ** 31 - 1, False),
+    **dict.fromkeys(
+        (
+            "total_timesteps",
+            "buffer_size",
+            "batch_size",
+            "num_q",
+            "critic_hidden",
+            "critic_layers",
+            "actor_hidden",
+            "episodes_per_member",
+            "distill_batch_size",
+            "eval_episodes",
+            "policy_frequency",
+            "tournament_size",
+            "redq_subset",
+            "num_elites",
+        ),
+        (1, math.inf, False),
+    ),
+    **dict.fromkeys(
+        ("pop_size", "distill_steps", "eval_freq", "bias_eval_freq", "threads", "print_freq", "checkpoint_freq"),
+        (0, math.inf, False),
+    ),
+    "sigma_history_len": (2, math.inf, False),
+    "seed": (0, 2**31 - 1, False),
     **dict.fromkeys(("policy_lr", "q_lr", "alpha_lr", "distill_lr", "alpha_init"), (0.0, math.inf, True)),
-    **dict.fromkeys(("max_grad_norm", "mutation_scale", "truncation_threshold", "penalty_exponent_hi",
-                     "penalty_exponent_lo"), (0.0, math.inf, False)),
-    **dict.fromkeys(("gamma", "q_fitness_prob", "teacher_elite_prob"), (0.0, 1.0, False)), "tau": (0.0, 1.0, True),
+    **dict.fromkeys(
+        ("max_grad_norm", "mutation_scale", "truncation_threshold", "penalty_exponent_hi", "penalty_exponent_lo"),
+        (0.0, math.inf, False),
+    ),
+    **dict.fromkeys(("gamma", "q_fitness_prob", "teacher_elite_prob"), (0.0, 1.0, False)),
+    "tau": (0.0, 1.0, True),
     **dict.fromkeys(("frame_stack", "feature_dim", "num_augmentations"), (1, math.inf, False)),  # this script's own
-    "learning_starts": (-1, math.inf, False), "action_repeat": (0, math.inf, False),
+    "learning_starts": (-1, math.inf, False),
+    "action_repeat": (0, math.inf, False),
     "image_size": (16, math.inf, False),
 }
 
@@ -1053,8 +1215,13 @@ NUMERIC_RANGES = {
 def legal_range(name: str) -> str:
     least, greatest, least_excluded = NUMERIC_RANGES[name]
     if greatest == math.inf:
-        return (f"a finite number > {least}" if least_excluded else f"at least {least}" if isinstance(least, int)
-                else f"a finite number >= {least}")
+        return (
+            f"a finite number > {least}"
+            if least_excluded
+            else f"at least {least}"
+            if isinstance(least, int)
+            else f"a finite number >= {least}"
+        )
     kind = "a probability " if name.endswith("_prob") else ""
     return f"{kind}in {'(' if least_excluded else '['}{least}, {greatest}]"
 
@@ -1077,8 +1244,10 @@ def validate_args(args: Args) -> None:
     if args.backup == "redq" and args.redq_subset > args.num_q:
         fail(f"--backup redq draws --redq-subset {args.redq_subset} of --num-q {args.num_q} critics: raise --num-q")
     if 0 < args.pop_size <= args.num_elites:
-        fail(f"--pop-size {args.pop_size} with --num-elites {args.num_elites} leaves no student for --mutation "
-             f"{args.mutation}: use --pop-size {args.num_elites + 1} or more, or --pop-size 0 for plain DrQ")
+        fail(
+            f"--pop-size {args.pop_size} with --num-elites {args.num_elites} leaves no student for --mutation "
+            f"{args.mutation}: use --pop-size {args.num_elites + 1} or more, or --pop-size 0 for plain DrQ"
+        )
 
 
 def fail(message: str) -> None:
@@ -1087,8 +1256,10 @@ def fail(message: str) -> None:
 
 # ---- the environment: a DMC task from pixels, rendered with MuJoCo's GL
 def gl_failure(error: Exception) -> str:
-    return (f"cannot render with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r} ({type(error).__name__}: {error}); "
-            f"install Mesa (apt-get install libegl1 libgl1, or libosmesa6 for osmesa) and set MUJOCO_GL=egl or osmesa")
+    return (
+        f"cannot render with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r} ({type(error).__name__}: {error}); "
+        f"install Mesa (apt-get install libegl1 libgl1, or libosmesa6 for osmesa) and set MUJOCO_GL=egl or osmesa"
+    )
 
 
 def import_suite():
@@ -1130,8 +1301,9 @@ def fast_camera(env, size: int, camera_id: int):
 
 def make_env(args: Args, seed: int, video_dir: Optional[str] = None, extra_agent_steps: int = 0) -> DMCPixels:
     try:
-        env = DMCPixels(args.env_id, seed, args.action_repeat, args.frame_stack, args.image_size, args.fast_render,
-                        extra_agent_steps)
+        env = DMCPixels(
+            args.env_id, seed, args.action_repeat, args.frame_stack, args.image_size, args.fast_render, extra_agent_steps
+        )
         env.reset()
     except Exception as error:  # no usable OpenGL: say what to set or install, not a trace from inside mujoco
         if any(word in f"{type(error).__name__} {error}".lower() for word in ("gl", "render", "display", "context")):
@@ -1170,8 +1342,16 @@ class VideoRecorder:
 
 # ---- checkpoints: models, training state, resume
 SCRIPT = "erltd_drq_pixels.py"
-RESUME_SAFE_FLAGS = ("total_timesteps", "threads", "print_freq", "checkpoint_freq", "save_model", "track",
-                     "wandb_project_name", "wandb_entity")
+RESUME_SAFE_FLAGS = (
+    "total_timesteps",
+    "threads",
+    "print_freq",
+    "checkpoint_freq",
+    "save_model",
+    "track",
+    "wandb_project_name",
+    "wandb_entity",
+)
 
 
 def read_checkpoint(path: str, flag: str) -> dict:
@@ -1181,12 +1361,17 @@ def read_checkpoint(path: str, flag: str) -> dict:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # truncated, corrupt, another kind of file, or Python objects that would run code
-        fail(f"{flag} {path} is not a readable checkpoint ({type(error).__name__}): truncated, corrupt, another kind "
-             f"of file, or a pickle that would run code when loaded (refused)")
+        fail(
+            f"{flag} {path} is not a readable checkpoint ({type(error).__name__}): truncated, corrupt, another kind "
+            f"of file, or a pickle that would run code when loaded (refused)"
+        )
     script = ckpt.get("script") if isinstance(ckpt, dict) else None
     if script != SCRIPT:
-        fail(f"{flag} {path} is a checkpoint of {script}: use that script" if isinstance(script, str) else
-             f"{flag} {path} is not a checkpoint of {SCRIPT}")
+        fail(
+            f"{flag} {path} is a checkpoint of {script}: use that script"
+            if isinstance(script, str)
+            else f"{flag} {path} is not a checkpoint of {SCRIPT}"
+        )
     return ckpt
 
 
@@ -1203,11 +1388,18 @@ def write_checkpoint(path: str, state: dict) -> None:
 
 def model_state(drq: EnsembleDrQ, population: Optional[Actor], elite, obs_shape, act_dim, args: Args) -> dict:
     """What --save-model writes; the training checkpoint holds it too."""
-    return {"script": SCRIPT, "args": asdict(args), "obs_shape": list(obs_shape), "act_dim": act_dim,
-            "elite_index": elite, "action_low": drq.actor.action_bias - drq.actor.action_scale,
-            "action_high": drq.actor.action_bias + drq.actor.action_scale,
-            "rl_actor": drq.actor.state_dict(), "critic": drq.critic.state_dict(),
-            "population": None if population is None else population.state_dict()}
+    return {
+        "script": SCRIPT,
+        "args": asdict(args),
+        "obs_shape": list(obs_shape),
+        "act_dim": act_dim,
+        "elite_index": elite,
+        "action_low": drq.actor.action_bias - drq.actor.action_scale,
+        "action_high": drq.actor.action_bias + drq.actor.action_scale,
+        "rl_actor": drq.actor.state_dict(),
+        "critic": drq.critic.state_dict(),
+        "population": None if population is None else population.state_dict(),
+    }
 
 
 # a buffer's preallocated rows: the field that counts the filled ones (transitions, and the frame ring's frames)
@@ -1241,14 +1433,20 @@ def training_state(obj, owned: set, path: str) -> dict:
             return type(value)(encode(v, f"{where}[{i}]") for i, v in enumerate(value))
         if isinstance(value, dict):
             return {k: encode(v, f"{where}[{k!r}]") for k, v in value.items()}
-        fail(f"checkpoint: {where} is a {type(value).__name__}, which a checkpoint cannot save; keep it out of the "
-             f"training state (a method or a module field) or make it a tensor, a number or a module")
+        fail(
+            f"checkpoint: {where} is a {type(value).__name__}, which a checkpoint cannot save; keep it out of the "
+            f"training state (a method or a module field) or make it a tensor, a number or a module"
+        )
 
     state = {}
     for name, value in vars(obj).items():
-        if callable(value) and not isinstance(value, (nn.Module, torch.optim.Optimizer)) or isinstance(value, Args) \
-                or id(value) in owned or (isinstance(value, (list, tuple)) and value and all(id(v) in owned
-                                                                                          for v in value)):
+        if (
+            callable(value)
+            and not isinstance(value, (nn.Module, torch.optim.Optimizer))
+            or isinstance(value, Args)
+            or id(value) in owned
+            or (isinstance(value, (list, tuple)) and value and all(id(v) in owned for v in value))
+        ):
             continue  # code, the run's arguments, or a reference to state saved elsewhere
         state[name] = encode(value, f"{path}.{name}")
     return state
@@ -1274,8 +1472,7 @@ def set_training_state(obj, state: dict) -> None:
         elif isinstance(current, torch.Tensor) and saved.shape == current.shape:
             with torch.no_grad():
                 current.copy_(saved)
-        elif isinstance(current, list) and len(current) == len(saved) and all(
-                isinstance(c, torch.Tensor) for c in current):
+        elif isinstance(current, list) and len(current) == len(saved) and all(isinstance(c, torch.Tensor) for c in current):
             for c, s in zip(current, saved):
                 decode(c, s)
         else:
@@ -1310,10 +1507,15 @@ def random_states(rng: np.random.Generator, bias_generator: torch.Generator, env
     """Every random state a run draws from: python, numpy (global and the EA's Generator), torch CPU and CUDA, the
     Q-bias generator, and each DMC task's random state."""
     as_lists = lambda state: (state[0], state[1].tolist(), *state[2:])
-    return {"python": random.getstate(), "numpy": as_lists(np.random.get_state()), "rng": rng.bit_generator.state,
-            "torch": torch.get_rng_state(), "bias": bias_generator.get_state(),
-            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
-            "envs": [as_lists(task_random(env).get_state()) for env in envs]}
+    return {
+        "python": random.getstate(),
+        "numpy": as_lists(np.random.get_state()),
+        "rng": rng.bit_generator.state,
+        "torch": torch.get_rng_state(),
+        "bias": bias_generator.get_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+        "envs": [as_lists(task_random(env).get_state()) for env in envs],
+    }
 
 
 def set_random_states(states: dict, rng: np.random.Generator, bias_generator: torch.Generator, envs) -> None:
@@ -1340,8 +1542,10 @@ def resumed_args(given: Args) -> tuple:
     saved = {**defaults, **ckpt["args"]}
     for name, value in asdict(given).items():
         if name not in RESUME_SAFE_FLAGS + ("resume", "exp_name") and value != defaults[name] and value != saved[name]:
-            fail(f"--resume: --{name.replace('_', '-')} {value} differs from the run's {saved[name]}; when resuming "
-                 f"only --{', --'.join(f.replace('_', '-') for f in RESUME_SAFE_FLAGS)} may change")
+            fail(
+                f"--resume: --{name.replace('_', '-')} {value} differs from the run's {saved[name]}; when resuming "
+                f"only --{', --'.join(f.replace('_', '-') for f in RESUME_SAFE_FLAGS)} may change"
+            )
     saved.update({name: getattr(given, name) for name in RESUME_SAFE_FLAGS if getattr(given, name) != defaults[name]})
     saved["resume"] = given.resume
     return Args(**saved), ckpt, path
@@ -1385,11 +1589,19 @@ def load_checkpoint(path, device="cpu", flag="checkpoint"):
     None, critic with the encoder, the run's arguments as a dict). `flag` names the file in the one-line errors."""
     ckpt = read_checkpoint(path, flag)
     args = ckpt["args"]
-    critic = EnsembleCritic(args["num_q"], ckpt["obs_shape"], ckpt["act_dim"], args["critic_hidden"],
-                            args["critic_layers"], args["feature_dim"]).to(device)
+    critic = EnsembleCritic(
+        args["num_q"], ckpt["obs_shape"], ckpt["act_dim"], args["critic_hidden"], args["critic_layers"], args["feature_dim"]
+    ).to(device)
     critic.load_state_dict(ckpt["critic"])
-    new_actor = lambda n: Actor(n, critic.encoder.out_dim, ckpt["act_dim"], args["actor_hidden"], ckpt["action_low"],
-                                ckpt["action_high"], args["feature_dim"]).to(device)
+    new_actor = lambda n: Actor(
+        n,
+        critic.encoder.out_dim,
+        ckpt["act_dim"],
+        args["actor_hidden"],
+        ckpt["action_low"],
+        ckpt["action_high"],
+        args["feature_dim"],
+    ).to(device)
     rl_actor = new_actor(1)
     rl_actor.load_state_dict(ckpt["rl_actor"])
     elite_actor = None
@@ -1426,9 +1638,9 @@ def q_bias(actor: Actor, critic: EnsembleCritic, encode, env, gamma: float, devi
     (bias, bias / |mean return|) or None."""
     visited = []
     on_step = lambda ids, obs, next_obs, actions, rewards, terminated, first: visited.append(
-        (obs[0], actions[0], rewards[0], terminated[0]))
-    play_episodes([env], actor_policy(actor, encode, device, deterministic=False, generator=generator),
-                  on_step=on_step)
+        (obs[0], actions[0], rewards[0], terminated[0])
+    )
+    play_episodes([env], actor_policy(actor, encode, device, deterministic=False, generator=generator), on_step=on_step)
     rewards = np.array([v[2] for v in visited])
     returns, g = np.zeros(len(rewards)), 0.0
     for t in reversed(range(len(rewards))):
@@ -1443,7 +1655,7 @@ def q_bias(actor: Actor, critic: EnsembleCritic, encode, env, gamma: float, devi
         return None
     q = []
     for start in range(0, horizon, 256):  # the critic on at most 256 frame stacks at a time
-        rows = visited[start:min(start + 256, horizon)]
+        rows = visited[start : min(start + 256, horizon)]
         obs = torch.as_tensor(np.stack([v[0] for v in rows]), device=device)
         actions = torch.as_tensor(np.stack([v[1] for v in rows]), dtype=torch.float32, device=device)
         q.append(critic(obs, actions).mean(0).cpu().numpy())
@@ -1460,14 +1672,23 @@ def take_update_stats(drq: EnsembleDrQ) -> dict:
 
 
 def log_generation(writer: SummaryWriter, gen: Generation, generation: int, global_step: int) -> dict:
-    scalars = {"ea/fitness_max": gen.fitness.max(), "ea/fitness_mean": gen.fitness.mean(),
-               "ea/return_max": max(np.mean(r) for r in gen.returns), "ea/q_fitness": gen.q_fitness,
-               "ea/mutation_size": gen.mutation_size.mean(), "ea/mutation_size_min": gen.mutation_size.min(),
-               "ea/generation": generation}
+    scalars = {
+        "ea/fitness_max": gen.fitness.max(),
+        "ea/fitness_mean": gen.fitness.mean(),
+        "ea/return_max": max(np.mean(r) for r in gen.returns),
+        "ea/q_fitness": gen.q_fitness,
+        "ea/mutation_size": gen.mutation_size.mean(),
+        "ea/mutation_size_min": gen.mutation_size.min(),
+        "ea/generation": generation,
+    }
     if gen.distill_loss_last is not None:
-        scalars.update({"ea/distill_loss": gen.distill_loss_last.mean(),
-                        "ea/teacher_is_rl": np.mean(~gen.teacher_is_elite),
-                        "ea/distill_loss_before": gen.distill_loss_first.mean()})
+        scalars.update(
+            {
+                "ea/distill_loss": gen.distill_loss_last.mean(),
+                "ea/teacher_is_rl": np.mean(~gen.teacher_is_elite),
+                "ea/distill_loss_before": gen.distill_loss_first.mean(),
+            }
+        )
     scalars = {key: float(value) for key, value in scalars.items()}
     for key, value in scalars.items():
         writer.add_scalar(key, value, global_step)
@@ -1481,10 +1702,15 @@ def stop_if_not_finite(scalars: dict, frame: int, checkpoint_path: str, checkpoi
     """The NaN guard: a non-finite loss or temperature ends the run in one line; the last checkpoint stays good."""
     for name in GUARDED_LOSSES:
         if name in scalars and not math.isfinite(scalars[name]):
-            kept = "no checkpoint was written yet" if checkpoint_step is None else \
-                f"the last good checkpoint is {checkpoint_path} (frame {checkpoint_step})"
-            fail(f"{name} is {scalars[name]} by frame {frame}: run stopped; {kept}; lower the learning rates "
-                 f"or check the environment's rewards")
+            kept = (
+                "no checkpoint was written yet"
+                if checkpoint_step is None
+                else f"the last good checkpoint is {checkpoint_path} (frame {checkpoint_step})"
+            )
+            fail(
+                f"{name} is {scalars[name]} by frame {frame}: run stopped; {kept}; lower the learning rates "
+                f"or check the environment's rewards"
+            )
 
 
 def start_tracking(args: Args, run_name: str, run_dir: str):
@@ -1496,9 +1722,17 @@ def start_tracking(args: Args, run_name: str, run_dir: str):
 
     import wandb  # present: validate_args checked
 
-    return wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
-                      config=asdict(args), name=run_name, id=re.sub(r"[^A-Za-z0-9_-]", "-", run_name)[-128:],
-                      resume="allow", dir=run_dir, save_code=True)
+    return wandb.init(
+        project=args.wandb_project_name,
+        entity=args.wandb_entity,
+        sync_tensorboard=True,
+        config=asdict(args),
+        name=run_name,
+        id=re.sub(r"[^A-Za-z0-9_-]", "-", run_name)[-128:],
+        resume="allow",
+        dir=run_dir,
+        save_code=True,
+    )
 
 
 def finish_tracking(tracking, video_dir: Optional[str]) -> None:
@@ -1539,8 +1773,9 @@ def provenance(device) -> dict:
 
     def git(*words):
         try:
-            return subprocess.run(["git", "-C", here, *words], capture_output=True, text=True, timeout=30,
-                                  check=True).stdout.strip()
+            return subprocess.run(
+                ["git", "-C", here, *words], capture_output=True, text=True, timeout=30, check=True
+            ).stdout.strip()
         except (OSError, subprocess.SubprocessError):
             return None  # a copied script, outside a checkout
 
@@ -1558,14 +1793,20 @@ def provenance(device) -> dict:
     if os.path.isfile("/proc/cpuinfo"):
         with open("/proc/cpuinfo") as f:
             cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), None)
-    return {"commit": commit, "dirty": None if commit is None else bool(git("status", "--porcelain",
-                                                                         "--untracked-files=no")),
-            "script": os.path.basename(__file__), "script_sha256": script_sha256, "python": platform.python_version(),
-            **{name: version(name) for name in ("torch", "mujoco", "gymnasium", "dm_control", "numpy")},
-            "packages_sha256": hashlib.sha256("\n".join(frozen).encode()).hexdigest(),
-            "cpu": cpu or platform.processor() or None, "cpus": os.cpu_count(),
-            "gpu": torch.cuda.get_device_name(device) if torch.device(device).type == "cuda" else None,
-            "threads": torch.get_num_threads(), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    return {
+        "commit": commit,
+        "dirty": None if commit is None else bool(git("status", "--porcelain", "--untracked-files=no")),
+        "script": os.path.basename(__file__),
+        "script_sha256": script_sha256,
+        "python": platform.python_version(),
+        **{name: version(name) for name in ("torch", "mujoco", "gymnasium", "dm_control", "numpy")},
+        "packages_sha256": hashlib.sha256("\n".join(frozen).encode()).hexdigest(),
+        "cpu": cpu or platform.processor() or None,
+        "cpus": os.cpu_count(),
+        "gpu": torch.cuda.get_device_name(device) if torch.device(device).type == "cuda" else None,
+        "threads": torch.get_num_threads(),
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
 
 
 def record_provenance(run_dir: str, device, resumed_at: Optional[int]) -> None:
@@ -1584,6 +1825,7 @@ def record_provenance(run_dir: str, device, resumed_at: Optional[int]) -> None:
 @dataclass
 class Run:
     """Where a run lives: its name and folder, its checkpoint's path, and the checkpoint it resumes (or None)."""
+
     name: str
     dir: str
     checkpoint_path: str
@@ -1638,24 +1880,43 @@ class RunMachinery:
     """Everything around the algorithm's loop: TensorBoard and wandb, the evaluation, Q-bias and progress schedules,
     the NaN guard, signals, checkpoints and --resume, and the final summary."""
 
-    def __init__(self, args: Args, run: Run, state: LoopState, drq: EnsembleDrQ, buffer: FrameStackReplayBuffer,
-                 population: Optional[Actor], distill_optimizer: Optional[PerMemberAdam], rng: np.random.Generator,
-                 env, pop_envs, eval_envs, obs_shape, learning_starts: int, device):
+    def __init__(
+        self,
+        args: Args,
+        run: Run,
+        state: LoopState,
+        drq: EnsembleDrQ,
+        buffer: FrameStackReplayBuffer,
+        population: Optional[Actor],
+        distill_optimizer: Optional[PerMemberAdam],
+        rng: np.random.Generator,
+        env,
+        pop_envs,
+        eval_envs,
+        obs_shape,
+        learning_starts: int,
+        device,
+    ):
         self.args, self.run, self.state, self.drq, self.buffer, self.device = args, run, state, drq, buffer, device
         self.population, self.distill_optimizer = population, distill_optimizer
         self.rng, self.eval_envs = rng, eval_envs
         self.obs_shape, self.act_dim = obs_shape, env.action_low.shape[0]
         self.learning_starts, self.repeat, self.episode_steps = learning_starts, env.action_repeat, env.episode_steps
         if learning_starts >= args.total_timesteps:
-            print(f"note: --learning-starts {learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
-                  f"plays random actions only (one update at most, at its last frame)", flush=True)
+            print(
+                f"note: --learning-starts {learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
+                f"plays random actions only (one update at most, at its last frame)",
+                flush=True,
+            )
         nbytes = buffer_bytes(buffer)
-        print(f"replay buffer: {nbytes:,} bytes ({nbytes / 2 ** 30:.2f} GiB) for {args.buffer_size} "
-              f"transitions ({buffer.frame_capacity} frames); action repeat {self.repeat}", flush=True)
+        print(
+            f"replay buffer: {nbytes:,} bytes ({nbytes / 2**30:.2f} GiB) for {args.buffer_size} "
+            f"transitions ({buffer.frame_capacity} frames); action repeat {self.repeat}",
+            flush=True,
+        )
         self.bias_generator = torch.Generator(device=device).manual_seed(args.seed + 20_000)  # not training's
         bias_tail = math.ceil(math.log(0.01) / math.log(args.gamma)) if 0 < args.gamma < 1 else 0  # gamma^tail = 1%
-        self.bias_env = make_env(args, args.seed + 20_000, extra_agent_steps=bias_tail) if args.bias_eval_freq \
-            else None
+        self.bias_env = make_env(args, args.seed + 20_000, extra_agent_steps=bias_tail) if args.bias_eval_freq else None
         self.all_envs = [env, *pop_envs, *eval_envs] + ([self.bias_env] if self.bias_env else [])
         if run.ckpt is not None:  # --resume: every piece of the training state as it was at the checkpoint
             self.restore(run.ckpt)
@@ -1666,8 +1927,9 @@ class RunMachinery:
         # a resume drops what the stopped process logged after its checkpoint (steps past its frame), no more
         self.writer = SummaryWriter(run.dir, purge_step=state.frames + 1 if run.ckpt is not None else None)
         if run.ckpt is None:
-            self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(
-                f"|{k}|{v}|" for k, v in vars(args).items()))
+            self.writer.add_text(
+                "hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items())
+            )
             self.writer.add_scalar("charts/buffer_bytes", buffer_bytes(buffer), 0)
         self.start = (state.frames, time.time())  # frames/s of this process's frames (a resumed run's too)
         self.learning_phase_start = None  # (frames, seconds) at the first frame of the learning phase: learning_sps
@@ -1686,19 +1948,31 @@ class RunMachinery:
 
     def saved_objects(self) -> dict:
         """What holds the training state, found in each by training_state: learner, buffer, population, optimiser."""
-        objects = {"learner": self.drq, "buffer": self.buffer, "population": self.population,
-                   "distill_optimizer": self.distill_optimizer}
+        objects = {
+            "learner": self.drq,
+            "buffer": self.buffer,
+            "population": self.population,
+            "distill_optimizer": self.distill_optimizer,
+        }
         return {name: obj for name, obj in objects.items() if obj is not None}
 
     def save(self) -> None:
         objects = self.saved_objects()
         owned = owned_by_saved(objects.values())
-        write_checkpoint(self.run.checkpoint_path, {
-            **self.models(), "loop": asdict(self.state),
-            "training_state": {name: training_state(obj, owned, name) for name, obj in objects.items()},
-            "random_states": random_states(self.rng, self.bias_generator, self.all_envs)})
-        print(f"checkpoint at frame {self.state.frames}: {self.run.checkpoint_path} "
-              f"({os.path.getsize(self.run.checkpoint_path):,} bytes)", flush=True)
+        write_checkpoint(
+            self.run.checkpoint_path,
+            {
+                **self.models(),
+                "loop": asdict(self.state),
+                "training_state": {name: training_state(obj, owned, name) for name, obj in objects.items()},
+                "random_states": random_states(self.rng, self.bias_generator, self.all_envs),
+            },
+        )
+        print(
+            f"checkpoint at frame {self.state.frames}: {self.run.checkpoint_path} "
+            f"({os.path.getsize(self.run.checkpoint_path):,} bytes)",
+            flush=True,
+        )
 
     def guard(self, scalars: dict) -> None:
         stop_if_not_finite(scalars, self.state.frames, self.run.checkpoint_path, self.state.checkpoint_frame)
@@ -1728,8 +2002,7 @@ class RunMachinery:
                 writer.add_scalar("charts/dynamic_batch_size", state.owed_batch, state.frames)
             self.guard(stats)
         if state.frames > self.start[0]:
-            writer.add_scalar("charts/SPS", int((state.frames - self.start[0]) / (time.time() - self.start[1])),
-                              state.frames)
+            writer.add_scalar("charts/SPS", int((state.frames - self.start[0]) / (time.time() - self.start[1])), state.frames)
         self.boundary_mark = (state.frames, time.time())
         if self.learning_mark is None and state.frames >= self.learning_starts:
             self.learning_mark = self.boundary_mark
@@ -1744,8 +2017,11 @@ class RunMachinery:
         """SIGINT/SIGTERM, seen at a generation boundary: checkpoint, say how to resume, exit with 128 + signal."""
         self.state.checkpoint_frame = self.state.frames
         self.save()
-        print(f"interrupted at frame {self.state.frames}; resume with: python {SCRIPT} --resume {self.run.dir}",
-              file=sys.stderr, flush=True)
+        print(
+            f"interrupted at frame {self.state.frames}; resume with: python {SCRIPT} --resume {self.run.dir}",
+            file=sys.stderr,
+            flush=True,
+        )
         self.writer.close()
         finish_tracking(self.tracking, None)
         self.stop.restore()
@@ -1756,15 +2032,14 @@ class RunMachinery:
         args, state, writer, drq, population = self.args, self.state, self.writer, self.drq, self.population
         if self.learning_phase_start is None and state.frames >= self.learning_starts:
             self.learning_phase_start = (state.frames, time.time())
-        if state.frames >= state.next_eval or (final and (not state.eval_history
-                                                          or state.eval_history[-1]["frames"] != state.frames)):
+        if state.frames >= state.next_eval or (
+            final and (not state.eval_history or state.eval_history[-1]["frames"] != state.frames)
+        ):
             record = {"frames": state.frames, "rl_return": evaluate(drq.actor, drq.encode, self.eval_envs, self.device)}
             if state.elite is not None:
-                record["elite_return"] = evaluate(population, drq.encode, self.eval_envs, self.device,
-                                                  members=[state.elite])
+                record["elite_return"] = evaluate(population, drq.encode, self.eval_envs, self.device, members=[state.elite])
                 writer.add_scalar("eval/elite_return", record["elite_return"], state.frames)
-                writer.add_scalar("eval/elite_beats_rl", float(record["elite_return"] > record["rl_return"]),
-                                  state.frames)
+                writer.add_scalar("eval/elite_beats_rl", float(record["elite_return"] > record["rl_return"]), state.frames)
             record["return"] = state.last_eval = max(record["rl_return"], record.get("elite_return", -math.inf))
             writer.add_scalar("eval/rl_return", record["rl_return"], state.frames)
             writer.add_scalar("eval/return", record["return"], state.frames)  # the max, as ERL-Re2 reports
@@ -1772,16 +2047,26 @@ class RunMachinery:
             while state.next_eval <= state.frames:
                 state.next_eval += args.eval_freq
         if state.frames >= state.next_bias and self.buffer.size >= self.learning_starts // self.repeat:
-            bias = q_bias(drq.actor, drq.critic, drq.encode, self.bias_env, args.gamma, self.device,
-                          self.bias_generator, keep=self.episode_steps)
+            bias = q_bias(
+                drq.actor,
+                drq.critic,
+                drq.encode,
+                self.bias_env,
+                args.gamma,
+                self.device,
+                self.bias_generator,
+                keep=self.episode_steps,
+            )
             if bias is not None:
                 writer.add_scalar("q/bias", bias[0], state.frames)
                 writer.add_scalar("q/normalized_bias", bias[1], state.frames)
             while state.next_bias <= state.frames:
                 state.next_bias += args.bias_eval_freq
         if state.frames >= state.next_print:
-            print(progress_line(state.frames, args.total_timesteps, state.last_eval, self.learning_mark,
-                                self.boundary_mark), flush=True)
+            print(
+                progress_line(state.frames, args.total_timesteps, state.last_eval, self.learning_mark, self.boundary_mark),
+                flush=True,
+            )
             while state.next_print <= state.frames:
                 state.next_print += args.print_freq
 
@@ -1793,10 +2078,19 @@ class RunMachinery:
         if self.learning_phase_start is not None and state.frames > self.learning_phase_start[0]:
             learning_sps = (state.frames - self.learning_phase_start[0]) / (time.time() - self.learning_phase_start[1])
         self.evaluate_and_report(final=True)
-        summary = {"frames": state.frames, "rl_frames": state.rl_frames, "population_frames": state.population_frames,
-                   "generations": state.generation, "updates": self.drq.num_updates, "learning_sps": learning_sps,
-                   "final_return": state.last_eval, "eval_history": state.eval_history, "run_name": self.run.name,
-                   "action_repeat": self.repeat, "buffer_bytes": buffer_bytes(self.buffer)}
+        summary = {
+            "frames": state.frames,
+            "rl_frames": state.rl_frames,
+            "population_frames": state.population_frames,
+            "generations": state.generation,
+            "updates": self.drq.num_updates,
+            "learning_sps": learning_sps,
+            "final_return": state.last_eval,
+            "eval_history": state.eval_history,
+            "run_name": self.run.name,
+            "action_repeat": self.repeat,
+            "buffer_bytes": buffer_bytes(self.buffer),
+        }
         if args.save_model:
             path = os.path.join(self.run.dir, "erltd.pt")
             write_checkpoint(path, self.models())

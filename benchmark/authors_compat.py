@@ -20,6 +20,7 @@ file owns only what it needs to run on today's stack, and nothing here changes w
     reads, with `charts/SPS` (frames/s since the start, as ours) beside it. The elite's return is not logged: their
     code never tests it.
 """
+
 import argparse
 import logging
 import os
@@ -113,8 +114,10 @@ def main(argv=None):
     flags.update(pairs)
     env_id, seed = flags.get("env", "Swimmer-v2"), flags.get("seed", "7")  # run_re2.py's own defaults
     if numpy_major() >= 2:
-        parser.error(f"the authors' code needs numpy<2 (this python has {numpy.__version__}): run it from a venv with "
-                     "pip install 'numpy<2' gymnasium[mujoco] torch scipy fastrand tensorboard")
+        parser.error(
+            f"the authors' code needs numpy<2 (this python has {numpy.__version__}): run it from a venv with "
+            "pip install 'numpy<2' gymnasium[mujoco] torch scipy fastrand tensorboard"
+        )
 
     sys.modules["gym"] = gym_module()
     sys.path.insert(0, os.path.dirname(script))

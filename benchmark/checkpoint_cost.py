@@ -8,6 +8,7 @@ dimensions), written three times each with the script's own atomic `write_checkp
 With --pixels: erltd_drq_pixels.py's checkpoint at its defaults (K = 4 critic heads of 1024 x 2 on the shared
 encoder, population 5), the frame ring filled to its capacity with random frames of cartpole's episode length.
 """
+
 import argparse
 import os
 import sys
@@ -36,24 +37,38 @@ def main():
     low, high = -np.ones(act_dim), np.ones(act_dim)
     for filled in args.filled:
         buffer = erl.ReplayBuffer(max(config.buffer_size, filled), obs_dim, act_dim, config.sigma_history_len, cpu)
-        buffer.add(np.random.randn(filled, obs_dim), np.random.randn(filled, obs_dim),
-                   np.random.randn(filled, act_dim), np.random.randn(filled), np.zeros(filled))
+        buffer.add(
+            np.random.randn(filled, obs_dim),
+            np.random.randn(filled, obs_dim),
+            np.random.randn(filled, act_dim),
+            np.random.randn(filled),
+            np.zeros(filled),
+        )
         sac = erl.EnsembleSAC(obs_dim, act_dim, low, high, config, buffer, cpu)
         sac.update(256)  # the optimisers hold their moments
         population = erl.Actor(config.pop_size, obs_dim, act_dim, config.actor_hidden, low, high)
-        objects = {"learner": sac, "buffer": buffer, "population": population,
-                   "distill_optimizer": erl.PerMemberAdam(population.parameters(), 1e-4)}
+        objects = {
+            "learner": sac,
+            "buffer": buffer,
+            "population": population,
+            "distill_optimizer": erl.PerMemberAdam(population.parameters(), 1e-4),
+        }
         owned = erl.owned_by_saved(objects.values())  # what RunMachinery.save writes
-        state = {**erl.model_state(sac, population, 0, obs_dim, act_dim, config),
-                 "training_state": {name: erl.training_state(obj, owned, name) for name, obj in objects.items()}}
+        state = {
+            **erl.model_state(sac, population, 0, obs_dim, act_dim, config),
+            "training_state": {name: erl.training_state(obj, owned, name) for name, obj in objects.items()},
+        }
         path = os.path.join(tempfile.mkdtemp(), "checkpoint.pt")
         seconds = []
         for _ in range(3):
             start = time.perf_counter()
             erl.write_checkpoint(path, state)
             seconds.append(time.perf_counter() - start)
-        print(f"{filled} transitions: {os.path.getsize(path) / 2 ** 20:.1f} MiB, written in "
-              f"{min(seconds):.2f}-{max(seconds):.2f} s", flush=True)
+        print(
+            f"{filled} transitions: {os.path.getsize(path) / 2**20:.1f} MiB, written in "
+            f"{min(seconds):.2f}-{max(seconds):.2f} s",
+            flush=True,
+        )
         os.remove(path)
 
 
@@ -63,26 +78,43 @@ def pixel_cost(filled_counts):
     low, high = -np.ones(act_dim, dtype=np.float32), np.ones(act_dim, dtype=np.float32)
     obs_shape = (3 * config.frame_stack, config.image_size, config.image_size)
     for filled in filled_counts:
-        buffer = pixels.FrameStackReplayBuffer(filled, (3, config.image_size, config.image_size), config.frame_stack,
-                                               act_dim, config.sigma_history_len, cpu, episode_steps=125)
+        buffer = pixels.FrameStackReplayBuffer(
+            filled,
+            (3, config.image_size, config.image_size),
+            config.frame_stack,
+            act_dim,
+            config.sigma_history_len,
+            cpu,
+            episode_steps=125,
+        )
         buffer.frames.random_(0, 256)  # every frame and transition in use, as after `filled` stored transitions
         buffer.obs_frames.random_(0, buffer.frame_capacity)
         buffer.next_obs_frames.random_(0, buffer.frame_capacity)
         buffer.size, buffer.frames_filled = filled, buffer.frame_capacity
         drq = pixels.EnsembleDrQ(obs_shape, act_dim, low, high, config, buffer, cpu)
-        population = pixels.Actor(config.pop_size, drq.critic.encoder.out_dim, act_dim, config.actor_hidden, low,
-                                  high, config.feature_dim)
-        objects = {"learner": drq, "buffer": buffer, "population": population,
-                   "distill_optimizer": pixels.PerMemberAdam(population.parameters(), 1e-4)}
+        population = pixels.Actor(
+            config.pop_size, drq.critic.encoder.out_dim, act_dim, config.actor_hidden, low, high, config.feature_dim
+        )
+        objects = {
+            "learner": drq,
+            "buffer": buffer,
+            "population": population,
+            "distill_optimizer": pixels.PerMemberAdam(population.parameters(), 1e-4),
+        }
         owned = pixels.owned_by_saved(objects.values())  # what RunMachinery.save writes
-        state = {**pixels.model_state(drq, population, 0, obs_shape, act_dim, config),
-                 "training_state": {name: pixels.training_state(obj, owned, name) for name, obj in objects.items()}}
+        state = {
+            **pixels.model_state(drq, population, 0, obs_shape, act_dim, config),
+            "training_state": {name: pixels.training_state(obj, owned, name) for name, obj in objects.items()},
+        }
         path = os.path.join(tempfile.mkdtemp(), "checkpoint.pt")
         start = time.perf_counter()
         pixels.write_checkpoint(path, state)
         seconds = time.perf_counter() - start
-        print(f"pixels, {filled} transitions ({buffer.frames_filled} frames): {os.path.getsize(path) / 2 ** 30:.2f} "
-              f"GiB, written in {seconds:.1f} s", flush=True)
+        print(
+            f"pixels, {filled} transitions ({buffer.frames_filled} frames): {os.path.getsize(path) / 2**30:.2f} "
+            f"GiB, written in {seconds:.1f} s",
+            flush=True,
+        )
         os.remove(path)
 
 

@@ -11,6 +11,7 @@ the table gives each one's median ms per update over the blocks and the ratio (t
 
     python benchmark/compile_cost.py --threads 1 --against /path/to/old/checkout --rounds 10
 """
+
 import argparse
 import datetime
 import importlib.util
@@ -33,8 +34,13 @@ def learner(compile_: bool, obs_dim=11, act_dim=3, filled=50_000, erl=erl):
     args = erl.Args(critic_hidden=256, critic_layers=2, compile=compile_)
     buffer = erl.ReplayBuffer(1_000_000, obs_dim, act_dim, args.sigma_history_len, torch.device("cpu"))
     rng = np.random.default_rng(0)
-    buffer.add(rng.normal(size=(filled, obs_dim)), rng.normal(size=(filled, obs_dim)),
-               rng.uniform(-1, 1, (filled, act_dim)), rng.normal(size=filled), np.zeros(filled))
+    buffer.add(
+        rng.normal(size=(filled, obs_dim)),
+        rng.normal(size=(filled, obs_dim)),
+        rng.uniform(-1, 1, (filled, act_dim)),
+        rng.normal(size=filled),
+        np.zeros(filled),
+    )
     sac = erl.EnsembleSAC(obs_dim, act_dim, -np.ones(act_dim), np.ones(act_dim), args, buffer, torch.device("cpu"))
     if compile_ and hasattr(erl, "compile_learner"):  # checkouts before 2026-12-17 compiled from below the ruler
         erl.compile_learner(sac)
@@ -48,11 +54,15 @@ def against(args):
     spec.loader.exec_module(reference)
     ours, theirs = learner(True), learner(True, erl=reference)
     block = max(args.updates // args.rounds, 1)
-    lines = [f"compiled update, this checkout against {args.against}; 256 x 2 critics, K = 4; "
-             f"{datetime.date.today()}, {platform.machine()}, {os.cpu_count()} cores, {args.threads} torch "
-             f"thread(s), torch {torch.__version__}; {args.rounds} interleaved blocks of {block} updates", "",
-             "| batch | first 2 updates, s: ours / reference | ms/update: ours / reference (median) | speed ratio "
-             "(median of blocks) | per block |", "|-|-|-|-|-|"]
+    lines = [
+        f"compiled update, this checkout against {args.against}; 256 x 2 critics, K = 4; "
+        f"{datetime.date.today()}, {platform.machine()}, {os.cpu_count()} cores, {args.threads} torch "
+        f"thread(s), torch {torch.__version__}; {args.rounds} interleaved blocks of {block} updates",
+        "",
+        "| batch | first 2 updates, s: ours / reference | ms/update: ours / reference (median) | speed ratio "
+        "(median of blocks) | per block |",
+        "|-|-|-|-|-|",
+    ]
     for batch in args.batch_sizes:
         first = []
         for sac in (ours, theirs):
@@ -63,9 +73,11 @@ def against(args):
             ms_per_update(sac, batch, 20)  # warm
         times = [(ms_per_update(ours, batch, block), ms_per_update(theirs, batch, block)) for _ in range(args.rounds)]
         ratios = [t / o for o, t in times]
-        lines.append(f"| {batch} | {first[0]:.1f} / {first[1]:.1f} | {statistics.median(o for o, _ in times):.2f} / "
-                     f"{statistics.median(t for _, t in times):.2f} | {statistics.median(ratios):.3f} | "
-                     f"{', '.join(f'{r:.2f}' for r in ratios)} |")
+        lines.append(
+            f"| {batch} | {first[0]:.1f} / {first[1]:.1f} | {statistics.median(o for o, _ in times):.2f} / "
+            f"{statistics.median(t for _, t in times):.2f} | {statistics.median(ratios):.3f} | "
+            f"{', '.join(f'{r:.2f}' for r in ratios)} |"
+        )
         print(lines[-1], flush=True)
     print("\n".join(lines))
 
@@ -91,11 +103,15 @@ def main():
             parser.error(f"--against {args.against}: no erltd_continuous.py there; give a checkout of this project")
         return against(args)
     eager, compiled = learner(False), learner(True)
-    lines = [f"--compile on 256 x 2 critics, K = 4; {datetime.date.today()}, {platform.machine()}, "
-             f"{os.cpu_count()} cores, {args.threads} torch thread(s), torch {torch.__version__}", "",
-             "| batch | first 2 updates, s (compiling the steps if the graph is new) | eager ms/update |"
-             " compiled ms/update |"
-             " speed-up | updates to pay back |", "|-|-|-|-|-|-|"]
+    lines = [
+        f"--compile on 256 x 2 critics, K = 4; {datetime.date.today()}, {platform.machine()}, "
+        f"{os.cpu_count()} cores, {args.threads} torch thread(s), torch {torch.__version__}",
+        "",
+        "| batch | first 2 updates, s (compiling the steps if the graph is new) | eager ms/update |"
+        " compiled ms/update |"
+        " speed-up | updates to pay back |",
+        "|-|-|-|-|-|-|",
+    ]
     for batch in args.batch_sizes:
         start = time.perf_counter()
         for _ in range(2):  # both steps of the shape: a critic update with the actor's, and one without

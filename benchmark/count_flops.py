@@ -8,6 +8,7 @@ these learners; pointwise ops are not counted. `ops` is the number of tensor ope
 dispatcher (every op, pointwise and views included): what a learner pays per-op overhead on. benchmark/speed.py
 --flops uses it on our scripts and on CleanRL's, over the same window.
 """
+
 import json
 import os
 import runpy
@@ -43,8 +44,7 @@ def main() -> None:
             if stop.code not in (None, 0):
                 raise
     by_op = {str(op): int(n) for op, n in counter.get_flop_counts()["Global"].items()}
-    print("flops " + json.dumps({"total": int(counter.get_total_flops()), "by_op": by_op, "ops": op_counter.ops}),
-          flush=True)
+    print("flops " + json.dumps({"total": int(counter.get_total_flops()), "by_op": by_op, "ops": op_counter.ops}), flush=True)
 
 
 if __name__ == "__main__":

@@ -39,6 +39,7 @@ logs). `--resume` rebuilds their Workspace with the same config, restores all of
 starts with an episode's end, exactly where the checkpoint was taken: the run and their CSV logs go on bitwise as
 if never stopped (tested).
 """
+
 import argparse
 import os
 import random
@@ -49,16 +50,25 @@ import types
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # as our pixel script: software rendering without a display
 
-CONFIG_OVERRIDES = ("env", "action_repeat", "num_train_steps", "batch_size", "device", "seed", "eval_frequency",
-                    "num_eval_episodes")
+CONFIG_OVERRIDES = (
+    "env",
+    "action_repeat",
+    "num_train_steps",
+    "batch_size",
+    "device",
+    "seed",
+    "eval_frequency",
+    "num_eval_episodes",
+)
 
 
 # ---------------------------------------------------------------- dmc2gym, over dm_control
 class DMCWrapper:
     """dmc2gym's DMCWrapper from pixels: obs uint8 [3, height, width], reward summed over `frame_skip` steps."""
 
-    def __init__(self, domain_name, task_name, task_kwargs, from_pixels, height, width, camera_id, frame_skip,
-                 channels_first=True):
+    def __init__(
+        self, domain_name, task_name, task_kwargs, from_pixels, height, width, camera_id, frame_skip, channels_first=True
+    ):
         import gymnasium
         import numpy as np
         from dm_control import suite
@@ -67,8 +77,9 @@ class DMCWrapper:
         self._env = suite.load(domain_name=domain_name, task_name=task_name, task_kwargs=task_kwargs)
         self._height, self._width, self._camera_id, self._frame_skip = height, width, camera_id, frame_skip
         spec = self._env.action_spec()
-        self._true_action_space = gymnasium.spaces.Box(spec.minimum.astype(np.float32),
-                                                       spec.maximum.astype(np.float32), dtype=np.float32)
+        self._true_action_space = gymnasium.spaces.Box(
+            spec.minimum.astype(np.float32), spec.maximum.astype(np.float32), dtype=np.float32
+        )
         self._norm_action_space = gymnasium.spaces.Box(-1.0, 1.0, shape=spec.shape, dtype=np.float32)
         self._observation_space = gymnasium.spaces.Box(0, 255, shape=(3, height, width), dtype=np.uint8)
         self.seed(task_kwargs["random"])
@@ -112,8 +123,9 @@ class DMCWrapper:
 
     def render(self, mode="rgb_array", height=None, width=None, camera_id=0):
         assert mode == "rgb_array", f"only support rgb_array mode, given {mode}"
-        return self._env.physics.render(height=height or self._height, width=width or self._width,
-                                        camera_id=camera_id or self._camera_id)
+        return self._env.physics.render(
+            height=height or self._height, width=width or self._width, camera_id=camera_id or self._camera_id
+        )
 
     def close(self):
         self._env.close()
@@ -146,13 +158,26 @@ class TimeLimit:
         return self.env.reset(**kwargs)
 
 
-def dmc2gym_make(domain_name, task_name, seed=1, visualize_reward=True, from_pixels=False, height=84, width=84,
-                 camera_id=0, frame_skip=1, episode_length=1000, environment_kwargs=None, time_limit=None,
-                 channels_first=True):
+def dmc2gym_make(
+    domain_name,
+    task_name,
+    seed=1,
+    visualize_reward=True,
+    from_pixels=False,
+    height=84,
+    width=84,
+    camera_id=0,
+    frame_skip=1,
+    episode_length=1000,
+    environment_kwargs=None,
+    time_limit=None,
+    channels_first=True,
+):
     assert not (from_pixels and visualize_reward), "cannot use visualize reward when learning from pixels"
     assert environment_kwargs is None and time_limit is None, "DrQ's train.py passes neither"
-    env = DMCWrapper(domain_name, task_name, {"random": seed}, from_pixels, height, width, camera_id, frame_skip,
-                     channels_first)
+    env = DMCWrapper(
+        domain_name, task_name, {"random": seed}, from_pixels, height, width, camera_id, frame_skip, channels_first
+    )
     return TimeLimit(env, (episode_length + frame_skip - 1) // frame_skip)
 
 
@@ -204,7 +229,7 @@ def make_grid(tensor, nrow=8, padding=2):
     grid = tensor.new_zeros(3, rows * (height + padding) + padding, columns * (width + padding) + padding)
     for k in range(count):
         top, left = padding + (k // columns) * (height + padding), padding + (k % columns) * (width + padding)
-        grid[:, top:top + height, left:left + width] = tensor[k].expand(3, height, width)
+        grid[:, top : top + height, left : left + width] = tensor[k].expand(3, height, width)
     return grid
 
 
@@ -212,13 +237,14 @@ def install_modules():
     """Our `dmc2gym`, `gym`, `hydra` and `torchvision` in sys.modules, where their imports find them."""
     import gymnasium
 
-    modules = {name: types.ModuleType(name) for name in ("dmc2gym", "gym", "hydra", "hydra.utils", "torchvision",
-                                                         "torchvision.utils")}
+    modules = {
+        name: types.ModuleType(name) for name in ("dmc2gym", "gym", "hydra", "hydra.utils", "torchvision", "torchvision.utils")
+    }
     modules["dmc2gym"].make = dmc2gym_make
     modules["gym"].Wrapper, modules["gym"].spaces = OldGymWrapper, gymnasium.spaces
     modules["hydra.utils"].instantiate, modules["hydra.utils"].get_class = instantiate, get_class
     modules["hydra"].utils = modules["hydra.utils"]
-    modules["hydra"].main = lambda config_path=None, strict=None: (lambda function: function)  # never called here
+    modules["hydra"].main = lambda config_path=None, strict=None: lambda function: function  # never called here
     modules["torchvision.utils"].make_grid = make_grid
     modules["torchvision"].utils = modules["torchvision.utils"]
     sys.modules.update(modules)
@@ -253,10 +279,16 @@ def env_state(env):
     limit, wrapper = env.env, env.env.env
     dm = wrapper._env
     spaces = (wrapper._true_action_space, wrapper._norm_action_space, wrapper._observation_space)
-    return {"physics": dm.physics.get_state().copy(), "task_random": dm.task.random.get_state(),
-            "step_count": dm._step_count, "reset_next_step": dm._reset_next_step, "elapsed": limit._elapsed_steps,
-            "episode_reward": limit._episode_reward,
-            "frames": [f.copy() for f in env._frames], "spaces": [s.np_random.bit_generator.state for s in spaces]}
+    return {
+        "physics": dm.physics.get_state().copy(),
+        "task_random": dm.task.random.get_state(),
+        "step_count": dm._step_count,
+        "reset_next_step": dm._reset_next_step,
+        "elapsed": limit._elapsed_steps,
+        "episode_reward": limit._episode_reward,
+        "frames": [f.copy() for f in env._frames],
+        "spaces": [s.np_random.bit_generator.state for s in spaces],
+    }
 
 
 def set_env_state(env, state):
@@ -264,8 +296,11 @@ def set_env_state(env, state):
     dm = wrapper._env
     dm.physics.set_state(state["physics"])
     dm.task.random.set_state(state["task_random"])
-    dm._step_count, dm._reset_next_step, limit._elapsed_steps = (state["step_count"], state["reset_next_step"],
-                                                                 state["elapsed"])
+    dm._step_count, dm._reset_next_step, limit._elapsed_steps = (
+        state["step_count"],
+        state["reset_next_step"],
+        state["elapsed"],
+    )
     limit._episode_reward = state.get("episode_reward")
     env._frames.clear()
     env._frames.extend(state["frames"])
@@ -284,16 +319,25 @@ def workspace_state(workspace):
 
     agent, buffer = workspace.agent, workspace.replay_buffer
     filled = buffer.capacity if buffer.full else buffer.idx
-    return {"step": workspace.step,
-            "agent": {"actor": agent.actor.state_dict(), "critic": agent.critic.state_dict(),
-                      "critic_target": agent.critic_target.state_dict(), "log_alpha": agent.log_alpha.detach().clone(),
-                      "actor_optimizer": agent.actor_optimizer.state_dict(),
-                      "critic_optimizer": agent.critic_optimizer.state_dict(),
-                      "log_alpha_optimizer": agent.log_alpha_optimizer.state_dict()},
-            "buffer": {"idx": buffer.idx, "full": buffer.full,
-                       **{name: getattr(buffer, name)[:filled].copy() for name in BUFFER_ARRAYS}},
-            "env": env_state(workspace.env),
-            "random": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}}
+    return {
+        "step": workspace.step,
+        "agent": {
+            "actor": agent.actor.state_dict(),
+            "critic": agent.critic.state_dict(),
+            "critic_target": agent.critic_target.state_dict(),
+            "log_alpha": agent.log_alpha.detach().clone(),
+            "actor_optimizer": agent.actor_optimizer.state_dict(),
+            "critic_optimizer": agent.critic_optimizer.state_dict(),
+            "log_alpha_optimizer": agent.log_alpha_optimizer.state_dict(),
+        },
+        "buffer": {
+            "idx": buffer.idx,
+            "full": buffer.full,
+            **{name: getattr(buffer, name)[:filled].copy() for name in BUFFER_ARRAYS},
+        },
+        "env": env_state(workspace.env),
+        "random": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
+    }
 
 
 def set_workspace_state(workspace, state):
@@ -308,7 +352,7 @@ def set_workspace_state(workspace, state):
     buffer.idx, buffer.full = state["buffer"]["idx"], state["buffer"]["full"]
     for name in BUFFER_ARRAYS:
         saved = state["buffer"][name]
-        getattr(buffer, name)[:len(saved)] = saved
+        getattr(buffer, name)[: len(saved)] = saved
     set_env_state(workspace.env, state["env"])
     torch.set_rng_state(state["random"]["torch"])
     np.random.set_state(state["random"]["numpy"])
@@ -323,8 +367,10 @@ def at_episode_end(env):
 
 def meters_state(logger):
     """Their logger's running averages (train and eval), which the next dump writes: a resumed run dumps the same."""
-    return {group: {key: (meter._sum, meter._count) for key, meter in getattr(logger, group)._meters.items()}
-            for group in ("_train_mg", "_eval_mg")}
+    return {
+        group: {key: (meter._sum, meter._count) for key, meter in getattr(logger, group)._meters.items()}
+        for group in ("_train_mg", "_eval_mg")
+    }
 
 
 def keep_their_logs(work_dir, frame):
@@ -453,14 +499,22 @@ class Driver:
         from omegaconf import OmegaConf
 
         loop = {"episode": self.episode, "episode_reward": self.workspace.env.env._episode_reward}
-        state = {**workspace_state(self.workspace), "next_checkpoint": self.next_checkpoint, "loop": loop,
-                 "run_name": self.run_name, "cfg": OmegaConf.to_container(self.workspace.cfg, resolve=False),
-                 "meters": meters_state(self.workspace.logger)}
+        state = {
+            **workspace_state(self.workspace),
+            "next_checkpoint": self.next_checkpoint,
+            "loop": loop,
+            "run_name": self.run_name,
+            "cfg": OmegaConf.to_container(self.workspace.cfg, resolve=False),
+            "meters": meters_state(self.workspace.logger),
+        }
         temporary = self.checkpoint_path + ".tmp"
         self.torch.save(state, temporary)
         os.replace(temporary, self.checkpoint_path)  # a kill while writing keeps the last whole checkpoint
-        print(f"[drq_compat] checkpoint at frame {self.workspace.step * self.repeat}: {self.checkpoint_path} "
-              f"({os.path.getsize(self.checkpoint_path):,} bytes)", flush=True)
+        print(
+            f"[drq_compat] checkpoint at frame {self.workspace.step * self.repeat}: {self.checkpoint_path} "
+            f"({os.path.getsize(self.checkpoint_path):,} bytes)",
+            flush=True,
+        )
 
 
 def parse_sets(pairs):
@@ -494,8 +548,13 @@ def main(argv=None):
     parser.add_argument("--exp-name", default="drq-authors", help="the variant's name in the TensorBoard run's name")
     parser.add_argument("--log-dir", default="runs")
     parser.add_argument("--work-dir", default="drq_workspace", help="their Workspace's folder (their os.getcwd())")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="another config.yaml key (tests: num_seed_steps=20, ...)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="another config.yaml key (tests: num_seed_steps=20, ...)",
+    )
     args = parser.parse_args(argv)
     drq_dir = os.path.abspath(args.drq_dir)
     if not os.path.isfile(os.path.join(drq_dir, "train.py")) or not os.path.isfile(os.path.join(drq_dir, "drq.py")):
@@ -515,10 +574,17 @@ def main(argv=None):
     if args.threads:
         torch.set_num_threads(args.threads)
     saved = torch.load(checkpoint_path, weights_only=False) if args.resume else {}
-    overrides = {"env": their_env_name(args.env_id), "action_repeat": args.action_repeat,
-                 "num_train_steps": args.total_timesteps // args.action_repeat, "batch_size": args.batch_size,
-                 "device": args.device, "seed": args.seed, "eval_frequency": args.eval_freq // args.action_repeat,
-                 "num_eval_episodes": args.eval_episodes, **parse_sets(args.set)}
+    overrides = {
+        "env": their_env_name(args.env_id),
+        "action_repeat": args.action_repeat,
+        "num_train_steps": args.total_timesteps // args.action_repeat,
+        "batch_size": args.batch_size,
+        "device": args.device,
+        "seed": args.seed,
+        "eval_frequency": args.eval_freq // args.action_repeat,
+        "num_eval_episodes": args.eval_episodes,
+        **parse_sets(args.set),
+    }
     install_modules()
     sys.path.insert(0, drq_dir)
     cfg = load_config(drq_dir, overrides, args.total_timesteps, saved.get("cfg"))
@@ -528,8 +594,7 @@ def main(argv=None):
     import train as their_train  # noqa: E402 (their module, found on the path just set)
 
     run_name = saved.get("run_name") or f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
-    writer = SummaryWriter(os.path.join(log_dir, run_name), purge_step=saved["step"] * repeat
-                           if saved else None)
+    writer = SummaryWriter(os.path.join(log_dir, run_name), purge_step=saved["step"] * repeat if saved else None)
     if not saved:
         writer.add_text("drq", f"config.yaml with {overrides}")
     rows = keep_their_logs(work_dir, saved["step"] * repeat) if saved else {}
@@ -544,8 +609,9 @@ def main(argv=None):
         workspace.run()
     except Stop:
         writer.close()
-        print(f"[drq_compat] interrupted at frame {workspace.step * repeat}; resume with --resume",
-              file=sys.stderr, flush=True)
+        print(
+            f"[drq_compat] interrupted at frame {workspace.step * repeat}; resume with --resume", file=sys.stderr, flush=True
+        )
         sys.exit(128 + stop.signum)
     stop.restore()
     if args.checkpoint_freq and at_episode_end(workspace.env):
@@ -556,8 +622,11 @@ def main(argv=None):
         workspace.evaluate()
     writer.add_scalar("charts/wall_seconds", time.time() - started, workspace.step * repeat)
     writer.close()
-    print(f"[drq_compat] finished {run_name} at frame {workspace.step * repeat} in "
-          f"{time.time() - started:.0f} s; weights sha256 {weights_digest(workspace.agent)}", flush=True)
+    print(
+        f"[drq_compat] finished {run_name} at frame {workspace.step * repeat} in "
+        f"{time.time() - started:.0f} s; weights sha256 {weights_digest(workspace.agent)}",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ compared: mean absolute difference in 0..255 levels, and the share of pixels tha
 
     python benchmark/fast_render_diff.py --steps 50
 """
+
 import argparse
 import datetime
 import os
@@ -39,8 +40,10 @@ def main():
     parser.add_argument("--steps", type=int, default=50, help="agent steps after the reset")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
-    print(f"--fast-render against default rendering, 84 x 84 RGB, seed 0, {args.steps} random agent steps after the "
-          f"reset; {datetime.date.today()}, {platform.machine()}, MUJOCO_GL={os.environ['MUJOCO_GL']}\n")
+    print(
+        f"--fast-render against default rendering, 84 x 84 RGB, seed 0, {args.steps} random agent steps after the "
+        f"reset; {datetime.date.today()}, {platform.machine()}, MUJOCO_GL={os.environ['MUJOCO_GL']}\n"
+    )
     print("| task | first frame: mean abs. difference | all frames: mean abs. difference | pixels that differ |")
     print("|-|-|-|-|")
     for task in args.tasks:

@@ -4,6 +4,7 @@
 
     python benchmark/gemm_rate.py [--threads 1] [--repeats 200]
 """
+
 import argparse
 import time
 
@@ -31,11 +32,12 @@ def main() -> None:
         x, grad = torch.randn(4, batch, 256), torch.randn(4, batch, 256)
         w, b = torch.randn(4, 256, 256), torch.randn(4, 1, 256)
         flops = 2 * 4 * batch * 256 * 256
-        products = {"K = 4: baddbmm(b, x, w)": lambda: torch.baddbmm(b, x, w),
-                    "K = 4: bmm(grad, w^T) (input gradient)": lambda: torch.bmm(grad, w.transpose(1, 2)),
-                    "K = 4: bmm(x^T, grad) (weight gradient)": lambda: torch.bmm(x.transpose(1, 2), grad),
-                    "4 × addmm (CleanRL's critics one by one)": lambda: [torch.addmm(b[0, 0], x[0], w[0])
-                                                                      for _ in range(4)]}
+        products = {
+            "K = 4: baddbmm(b, x, w)": lambda: torch.baddbmm(b, x, w),
+            "K = 4: bmm(grad, w^T) (input gradient)": lambda: torch.bmm(grad, w.transpose(1, 2)),
+            "K = 4: bmm(x^T, grad) (weight gradient)": lambda: torch.bmm(x.transpose(1, 2), grad),
+            "4 × addmm (CleanRL's critics one by one)": lambda: [torch.addmm(b[0, 0], x[0], w[0]) for _ in range(4)],
+        }
         for name, fn in products.items():
             print(f"| {batch} | {name} | {rate(fn, flops, args.repeats)} |")
 

@@ -25,6 +25,7 @@ the versions this project's venv runs. Each part writes `<out>/gpu_check_<part>.
 listed in WHEELS, that every command it would run parses with the scripts' own argument checks, and runs the
 correctness step on CPU against CPU.
 """
+
 import argparse
 import contextlib
 import datetime
@@ -45,8 +46,17 @@ sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 
 # What the GPU machine needs and its image lacks (KINDS.md's package list, read there on 2026-11-17), per part.
 WHEELS = {
-    "state": ["gymnasium==1.4.0", "farama-notifications==0.0.6", "mujoco==4.1.0", "mujoco-core==4.1.0",
-              "pyopengl==4.0.0", "glfw==2.11.1", "tyro==1.0.17", "typeguard==4.7.0", "docstring-parser==0.18.0"],
+    "state": [
+        "gymnasium==1.4.0",
+        "farama-notifications==0.0.6",
+        "mujoco==4.1.0",
+        "mujoco-core==4.1.0",
+        "pyopengl==4.0.0",
+        "glfw==2.11.1",
+        "tyro==1.0.17",
+        "typeguard==4.7.0",
+        "docstring-parser==0.18.0",
+    ],
 }
 WHEELS["pixels"] = WHEELS["state"] + ["dm-control==1.0.53", "dm-env==2.0", "dm-tree==0.1.10"]
 # Required by a listed package's metadata but never imported by these runs: left behind to stay inside 64 MiB.
@@ -57,12 +67,20 @@ LEFT_BEHIND = {
     "labmaze": "dm_control.locomotion's mazes; dm_control.suite never imports it",
 }
 SLIM = {"dm-control": ("dm_control/locomotion/", "dm_control/blender/")}  # 39 of its 56 MB; suite needs neither
-IMAGE_HAS = set("""absl-py attrs cloudpickle etils filelock fsspec importlib-resources jinja2 lxml markupsafe mpmath
+IMAGE_HAS = set(
+    """absl-py attrs cloudpickle etils filelock fsspec importlib-resources jinja2 lxml markupsafe mpmath
 networkx numpy packaging pillow protobuf pyparsing requests rich scipy setuptools six sympy tensorboard torch tqdm
-typing-extensions wrapt zipp""".split())  # the part of the image's list that the listed packages require
+typing-extensions wrapt zipp""".split()
+)  # the part of the image's list that the listed packages require
 MODULES = {"state": ["gymnasium", "mujoco", "tyro"], "pixels": ["gymnasium", "mujoco", "tyro", "dm_control"]}
-PLATFORMS = ["manylinux_2_17_x86_64", "manylinux2014_x86_64", "manylinux_2_24_x86_64", "manylinux_2_27_x86_64",
-             "manylinux_2_28_x86_64", "manylinux1_x86_64"]
+PLATFORMS = [
+    "manylinux_2_17_x86_64",
+    "manylinux2014_x86_64",
+    "manylinux_2_24_x86_64",
+    "manylinux_2_27_x86_64",
+    "manylinux_2_28_x86_64",
+    "manylinux1_x86_64",
+]
 TOLERANCE = {"rtol": 1e-4, "atol": 1e-5}  # float32, TF32 off: what reordered sums on another device may change
 TABLE_2_SECONDS = 853.74  # the paper's ERL-TD on Hopper, seconds per 10,000 frames on an RTX 3090
 
@@ -77,8 +95,14 @@ def missing_wheels(part: str) -> list:
     from packaging.markers import default_environment
     from packaging.requirements import Requirement
 
-    environment = dict(default_environment(), python_version="3.12", python_full_version="3.12.3",
-                       sys_platform="linux", platform_system="Linux", extra="")
+    environment = dict(
+        default_environment(),
+        python_version="3.12",
+        python_full_version="3.12.3",
+        sys_platform="linux",
+        platform_system="Linux",
+        extra="",
+    )
     listed = {normalised(w.split("==")[0]) for w in WHEELS[part]}
     distributions = importlib.metadata.packages_distributions()
     todo = [distributions[m][0] for m in MODULES[part]]
@@ -101,8 +125,26 @@ def download(folder: str) -> None:
     """Every listed wheel for CPython 3.12 on x86-64 Linux into `folder`; dm-control slimmed (SLIM)."""
     names = sorted(set(WHEELS["pixels"]))
     platforms = [f"--platform={p}" for p in PLATFORMS]
-    subprocess.run([sys.executable, "-m", "pip", "download", "--quiet", "--no-deps", "--only-binary=:all:",
-                    "--python-version", "3.12", "--implementation", "cp", *platforms, "-d", folder, *names], check=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "download",
+            "--quiet",
+            "--no-deps",
+            "--only-binary=:all:",
+            "--python-version",
+            "3.12",
+            "--implementation",
+            "cp",
+            *platforms,
+            "-d",
+            folder,
+            *names,
+        ],
+        check=True,
+    )
     for name, drop in SLIM.items():
         for wheel in os.listdir(folder):
             if normalised(wheel.split("-")[0]) == name and not wheel.endswith(".slim"):
@@ -118,8 +160,9 @@ def slim_wheel(path: str, drop) -> None:
                 continue
             data = src.read(item)
             if item.filename.endswith(".dist-info/RECORD"):
-                data = b"".join(line for line in data.splitlines(keepends=True) if not line.startswith(
-                    tuple(d.encode() for d in drop)))
+                data = b"".join(
+                    line for line in data.splitlines(keepends=True) if not line.startswith(tuple(d.encode() for d in drop))
+                )
             dst.writestr(item, data)
     os.replace(tmp, path)
 
@@ -127,14 +170,18 @@ def slim_wheel(path: str, drop) -> None:
 def wheels_for(part: str, folder: str) -> list:
     """The wheel files of `folder` that the part installs (by name and version)."""
     wanted = {(normalised(w.split("==")[0]), w.split("==")[1]) for w in WHEELS[part]}
-    return sorted(os.path.join(folder, f) for f in os.listdir(folder) if f.endswith(".whl")
-                  and (normalised(f.split("-")[0]), f.split("-")[1]) in wanted)
+    return sorted(
+        os.path.join(folder, f)
+        for f in os.listdir(folder)
+        if f.endswith(".whl") and (normalised(f.split("-")[0]), f.split("-")[1]) in wanted
+    )
 
 
 # ---------------------------------------------------------------- correctness: one update on two devices
 class RandomOnCPU:
     """Inside this context every torch random draw (randn, randn_like, randint, randperm) is made on the CPU by the
     CPU generator, then moved to the device asked for: the same numbers on any device."""
+
     DRAWS = ("randn", "randn_like", "randint", "randperm", "rand", "rand_like")
 
     def __init__(self):
@@ -174,15 +221,27 @@ def state_learner(device):
     args = erl.Args(num_q=4, critic_hidden=64, critic_layers=2, actor_hidden=64, batch_size=64, cuda=False)
     data = np.random.default_rng(0)
     obs_dim, act_dim = 11, 3
-    build = lambda dev: erl.EnsembleSAC(obs_dim, act_dim, -np.ones(act_dim), np.ones(act_dim), args,
-                                        erl.ReplayBuffer(1000, obs_dim, act_dim, args.sigma_history_len, dev), dev)
+    build = lambda dev: erl.EnsembleSAC(
+        obs_dim,
+        act_dim,
+        -np.ones(act_dim),
+        np.ones(act_dim),
+        args,
+        erl.ReplayBuffer(1000, obs_dim, act_dim, args.sigma_history_len, dev),
+        dev,
+    )
     torch.manual_seed(0)
     reference = build(torch.device("cpu"))
     sac = build(torch.device(device))
     for name in ("actor", "actor_target", "critic", "critic_target"):
         getattr(sac, name).load_state_dict(getattr(reference, name).state_dict())
-    sac.buffer.add(data.normal(size=(400, obs_dim)), data.normal(size=(400, obs_dim)),
-                   data.uniform(-1, 1, (400, act_dim)), data.normal(size=400), (data.random(400) < 0.1) * 1.0)
+    sac.buffer.add(
+        data.normal(size=(400, obs_dim)),
+        data.normal(size=(400, obs_dim)),
+        data.uniform(-1, 1, (400, act_dim)),
+        data.normal(size=400),
+        (data.random(400) < 0.1) * 1.0,
+    )
     return sac, [sac.critic, sac.actor, sac.critic_target, sac.actor_target]
 
 
@@ -196,9 +255,15 @@ def pixel_learner(device):
     args = pixels.Args(num_q=2, critic_hidden=64, critic_layers=2, actor_hidden=64, batch_size=32, cuda=False)
     data = np.random.default_rng(0)
     stack, act_dim = 3, 1
-    build = lambda dev: pixels.EnsembleDrQ((3 * stack, 84, 84), act_dim, -np.ones(act_dim), np.ones(act_dim), args,
-                                           pixels.FrameStackReplayBuffer(400, (3, 84, 84), stack, act_dim,
-                                                                         args.sigma_history_len, dev, 100), dev)
+    build = lambda dev: pixels.EnsembleDrQ(
+        (3 * stack, 84, 84),
+        act_dim,
+        -np.ones(act_dim),
+        np.ones(act_dim),
+        args,
+        pixels.FrameStackReplayBuffer(400, (3, 84, 84), stack, act_dim, args.sigma_history_len, dev, 100),
+        dev,
+    )
     torch.manual_seed(0)
     reference = build(torch.device("cpu"))
     drq = build(torch.device(device))
@@ -210,8 +275,7 @@ def pixel_learner(device):
         history = [frames[max(t - k, t - t % 100)] for k in (2, 1, 0)]
         obs = np.concatenate(history)[None]
         next_obs = np.concatenate(history[1:] + [frames[t + 1]])[None]
-        drq.buffer.add(obs, next_obs, data.uniform(-1, 1, (1, act_dim)), data.normal(size=1), np.zeros(1), [first],
-                       [0])
+        drq.buffer.add(obs, next_obs, data.uniform(-1, 1, (1, act_dim)), data.normal(size=1), np.zeros(1), [first], [0])
     return drq, [drq.critic, drq.actor, drq.critic_target]
 
 
@@ -234,28 +298,70 @@ def compare_update(part: str, device: str) -> dict:
         script = importlib.import_module("erltd_continuous" if part == "state" else "erltd_drq_pixels")
         stats = script.take_update_stats(learner)
         weights = [p.detach().cpu().double() for m in modules for p in m.state_dict().values()]
-        results.append((stats, weights + [learner.log_alpha.detach().cpu().double().reshape(1)],
-                        learner.buffer.sigma_history.cpu()))
+        results.append(
+            (stats, weights + [learner.log_alpha.detach().cpu().double().reshape(1)], learner.buffer.sigma_history.cpu())
+        )
     (stats_a, weights_a, sigma_a), (stats_b, weights_b, sigma_b) = results
-    worst_stat = max(abs(stats_a[k] - stats_b[k]) / (TOLERANCE["atol"] + TOLERANCE["rtol"] * abs(stats_a[k]))
-                     for k in stats_a)
-    worst_weight = max(float(((a - b).abs() / (TOLERANCE["atol"] + TOLERANCE["rtol"] * a.abs())).max())
-                       for a, b in zip(weights_a, weights_b))
-    return {"part": part, "devices": ["cpu", device], "stats_cpu": stats_a, "stats_device": stats_b,
-            "max_weight_abs_diff": max(float((a - b).abs().max()) for a, b in zip(weights_a, weights_b)),
-            "sigma_history_abs_diff": float((sigma_a - sigma_b).abs().max()),
-            "worst_over_tolerance": max(worst_stat, worst_weight), "tolerance": TOLERANCE,
-            "passed": bool(max(worst_stat, worst_weight) <= 1.0 and np.isfinite(worst_weight))}
+    worst_stat = max(abs(stats_a[k] - stats_b[k]) / (TOLERANCE["atol"] + TOLERANCE["rtol"] * abs(stats_a[k])) for k in stats_a)
+    worst_weight = max(
+        float(((a - b).abs() / (TOLERANCE["atol"] + TOLERANCE["rtol"] * a.abs())).max()) for a, b in zip(weights_a, weights_b)
+    )
+    return {
+        "part": part,
+        "devices": ["cpu", device],
+        "stats_cpu": stats_a,
+        "stats_device": stats_b,
+        "max_weight_abs_diff": max(float((a - b).abs().max()) for a, b in zip(weights_a, weights_b)),
+        "sigma_history_abs_diff": float((sigma_a - sigma_b).abs().max()),
+        "worst_over_tolerance": max(worst_stat, worst_weight),
+        "tolerance": TOLERANCE,
+        "passed": bool(max(worst_stat, worst_weight) <= 1.0 and np.isfinite(worst_weight)),
+    }
 
 
 # ---------------------------------------------------------------- the runs
 SIZE = ["--critic-hidden", "256", "--critic-layers", "2"]
-TINY_STATE = ["--env-id", "Hopper-v4", "--total-timesteps", "2000", "--learning-starts", "500", "--eval-freq", "1000",
-              "--eval-episodes", "1", "--bias-eval-freq", "0", "--print-freq", "0", "--checkpoint-freq", "0",
-              "--batch-size", "64", *SIZE]
-TINY_PIXELS = ["--env-id", "cartpole-swingup", "--total-timesteps", "2000", "--learning-starts", "800",
-               "--eval-freq", "1000", "--eval-episodes", "1", "--bias-eval-freq", "0", "--print-freq", "0",
-               "--checkpoint-freq", "0", "--batch-size", "64"]
+TINY_STATE = [
+    "--env-id",
+    "Hopper-v4",
+    "--total-timesteps",
+    "2000",
+    "--learning-starts",
+    "500",
+    "--eval-freq",
+    "1000",
+    "--eval-episodes",
+    "1",
+    "--bias-eval-freq",
+    "0",
+    "--print-freq",
+    "0",
+    "--checkpoint-freq",
+    "0",
+    "--batch-size",
+    "64",
+    *SIZE,
+]
+TINY_PIXELS = [
+    "--env-id",
+    "cartpole-swingup",
+    "--total-timesteps",
+    "2000",
+    "--learning-starts",
+    "800",
+    "--eval-freq",
+    "1000",
+    "--eval-episodes",
+    "1",
+    "--bias-eval-freq",
+    "0",
+    "--print-freq",
+    "0",
+    "--checkpoint-freq",
+    "0",
+    "--batch-size",
+    "64",
+]
 
 
 def speed_rows() -> dict:
@@ -280,8 +386,20 @@ def pixel_rows() -> dict:
 
 def learning_run_flags(frames: int) -> list:
     """ERL-TD(DrQ) on cartpole-swingup at the script's defaults (the paper's batch 512), five evaluations."""
-    return ["--env-id", "cartpole-swingup", "--total-timesteps", str(frames), "--eval-freq", str(max(frames // 5, 1)),
-            "--bias-eval-freq", "0", "--checkpoint-freq", "0", "--print-freq", str(max(frames // 10, 1))]
+    return [
+        "--env-id",
+        "cartpole-swingup",
+        "--total-timesteps",
+        str(frames),
+        "--eval-freq",
+        str(max(frames // 5, 1)),
+        "--bias-eval-freq",
+        "0",
+        "--checkpoint-freq",
+        "0",
+        "--print-freq",
+        str(max(frames // 10, 1)),
+    ]
 
 
 def check_parses(script: str, flags: list) -> None:
@@ -297,8 +415,16 @@ RUNS = os.path.join(ROOT, "benchmark", "out", "gpu-runs")  # TensorBoard runs: n
 
 def run_script(script: str, flags: list, log: str, cuda: bool, timeout: float) -> dict:
     """Run a script to its end; its summary (the NaN guard exits non-zero on non-finite losses), exit code, log."""
-    cmd = [sys.executable, "-W", "ignore", os.path.join(ROOT, script), *flags, "--cuda" if cuda else "--no-cuda",
-           "--log-dir", RUNS]
+    cmd = [
+        sys.executable,
+        "-W",
+        "ignore",
+        os.path.join(ROOT, script),
+        *flags,
+        "--cuda" if cuda else "--no-cuda",
+        "--log-dir",
+        RUNS,
+    ]
     started = time.time()
     with open(log, "w") as f:
         try:
@@ -309,18 +435,20 @@ def run_script(script: str, flags: list, log: str, cuda: bool, timeout: float) -
     with open(log) as f:
         for line in f:
             if line.startswith("summary "):
-                summary = json.loads(line[len("summary "):])
-    ok = rc == 0 and summary is not None and all(math.isfinite(v) for v in summary.values()
-                                                 if isinstance(v, float))
-    return {"command": " ".join(cmd[2:]), "exit": rc, "seconds": round(time.time() - started, 1), "ok": ok,
-            "summary": summary}
+                summary = json.loads(line[len("summary ") :])
+    ok = rc == 0 and summary is not None and all(math.isfinite(v) for v in summary.values() if isinstance(v, float))
+    return {"command": " ".join(cmd[2:]), "exit": rc, "seconds": round(time.time() - started, 1), "ok": ok, "summary": summary}
 
 
 def versions() -> dict:
     import torch
 
-    out = {"python": sys.version.split()[0], "torch": torch.__version__, "cuda": torch.version.cuda,
-           "device": torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none"}
+    out = {
+        "python": sys.version.split()[0],
+        "torch": torch.__version__,
+        "cuda": torch.version.cuda,
+        "device": torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none",
+    }
     for name in sorted({normalised(w.split("==")[0]) for w in WHEELS["pixels"]} | {"numpy", "tensorboard"}):
         with contextlib.suppress(importlib.metadata.PackageNotFoundError):
             out[name] = importlib.metadata.version(name)
@@ -331,16 +459,25 @@ def markdown(report: dict) -> str:
     lines = [f"# gpu_check {report['part']} ({report['date']})", "", "| | |", "|-|-|"]
     lines += [f"| {k} | {v} |" for k, v in report["versions"].items()]
     c = report["correctness"]
-    lines += ["", f"correctness, CPU against {c['devices'][1]}: {'passed' if c['passed'] else 'FAILED'} "
-              f"(largest weight difference {c['max_weight_abs_diff']:.2e}; worst/tolerance "
-              f"{c['worst_over_tolerance']:.3f}, tolerance rtol {TOLERANCE['rtol']} atol {TOLERANCE['atol']})", ""]
+    lines += [
+        "",
+        f"correctness, CPU against {c['devices'][1]}: {'passed' if c['passed'] else 'FAILED'} "
+        f"(largest weight difference {c['max_weight_abs_diff']:.2e}; worst/tolerance "
+        f"{c['worst_over_tolerance']:.3f}, tolerance rtol {TOLERANCE['rtol']} atol {TOLERANCE['atol']})",
+        "",
+    ]
     if "correctness_pixels" in report:
         c = report["correctness_pixels"]
-        lines += [f"correctness (pixels), CPU against {c['devices'][1]}: {'passed' if c['passed'] else 'FAILED'} "
-                  f"(largest weight difference {c['max_weight_abs_diff']:.2e})", ""]
+        lines += [
+            f"correctness (pixels), CPU against {c['devices'][1]}: {'passed' if c['passed'] else 'FAILED'} "
+            f"(largest weight difference {c['max_weight_abs_diff']:.2e})",
+            "",
+        ]
     if "missing_wheels" in report:
-        lines += [f"commands parsed: {report['commands_parsed']}; packages missing from WHEELS: "
-                  f"{report['missing_wheels']}", ""]
+        lines += [
+            f"commands parsed: {report['commands_parsed']}; packages missing from WHEELS: {report['missing_wheels']}",
+            "",
+        ]
     for name, r in report.get("runs", {}).items():
         lines.append(f"- {name}: {'ok' if r['ok'] else 'FAILED'} (exit {r['exit']}, {r['seconds']} s)")
     if report.get("speed"):
@@ -371,12 +508,19 @@ def main(argv=None):
         return 0
     os.makedirs(args.out, exist_ok=True)
     started = time.time()
-    report = {"part": "dry-run" if args.dry_run else args.part, "date": datetime.date.today().isoformat(),
-              "versions": versions()}
+    report = {
+        "part": "dry-run" if args.dry_run else args.part,
+        "date": datetime.date.today().isoformat(),
+        "versions": versions(),
+    }
     if args.dry_run:
         report["missing_wheels"] = {part: missing_wheels(part) for part in WHEELS}
-        commands = [("erltd_continuous.py", TINY_STATE), ("erltd_continuous.py", TINY_STATE + ["--compile"]),
-                    ("erltd_drq_pixels.py", TINY_PIXELS), ("erltd_drq_pixels.py", learning_run_flags(20_000))]
+        commands = [
+            ("erltd_continuous.py", TINY_STATE),
+            ("erltd_continuous.py", TINY_STATE + ["--compile"]),
+            ("erltd_drq_pixels.py", TINY_PIXELS),
+            ("erltd_drq_pixels.py", learning_run_flags(20_000)),
+        ]
         commands += [("erltd_continuous.py", flags) for flags in speed_rows().values()]
         commands += [("erltd_drq_pixels.py", flags + ["--batch-size", "512"]) for flags in pixel_rows().values()]
         for script, flags in commands:
@@ -384,8 +528,11 @@ def main(argv=None):
         report["commands_parsed"] = len(commands)
         report["correctness"] = compare_update("state", "cpu")
         report["correctness_pixels"] = compare_update("pixels", "cpu")
-        ok = not any(report["missing_wheels"].values()) and report["correctness"]["passed"] \
+        ok = (
+            not any(report["missing_wheels"].values())
+            and report["correctness"]["passed"]
             and report["correctness_pixels"]["passed"]
+        )
     else:
         import torch
 
@@ -397,8 +544,9 @@ def main(argv=None):
 
         if args.part == "state":
             for mode, extra in (("eager", []), ("compile", ["--compile"])):
-                runs[f"tiny run, {mode}"] = run_script("erltd_continuous.py", TINY_STATE + extra,
-                                                       os.path.join(args.out, f"tiny_{mode}.log"), True, 240)
+                runs[f"tiny run, {mode}"] = run_script(
+                    "erltd_continuous.py", TINY_STATE + extra, os.path.join(args.out, f"tiny_{mode}.log"), True, 240
+                )
             for name, flags in speed_rows().items():
                 if time.time() - started > args.budget_s - 30:
                     speed[name], report.setdefault("speed_errors", {})[name] = None, "skipped: over --budget-s"
@@ -408,8 +556,9 @@ def main(argv=None):
                 except RuntimeError as error:
                     speed[name], report.setdefault("speed_errors", {})[name] = None, str(error)[-400:]
         else:
-            runs["tiny run, eager"] = run_script("erltd_drq_pixels.py", TINY_PIXELS,
-                                                 os.path.join(args.out, "tiny_eager.log"), True, 240)
+            runs["tiny run, eager"] = run_script(
+                "erltd_drq_pixels.py", TINY_PIXELS, os.path.join(args.out, "tiny_eager.log"), True, 240
+            )
             for name, flags in pixel_rows().items():
                 try:
                     speed[name] = speed_py.run_pixels(flags, "cartpole-swingup", 512, args.pixel_window, 1)
@@ -419,8 +568,9 @@ def main(argv=None):
             sps = speed.get("(p1) ERL-TD(DrQ)")
             if sps and left > 60:
                 frames = int(8000 + sps * (left - 40))  # 1000 random agent steps x action repeat 8 come first
-                runs["learning run"] = run_script("erltd_drq_pixels.py", learning_run_flags(frames),
-                                                  os.path.join(args.out, "learning.log"), True, left + 30)
+                runs["learning run"] = run_script(
+                    "erltd_drq_pixels.py", learning_run_flags(frames), os.path.join(args.out, "learning.log"), True, left + 30
+                )
         report["runs"], report["speed"] = runs, speed
         ok = report["correctness"]["passed"] and all(r["ok"] for r in runs.values()) and all(speed.values())
     report["seconds"] = round(time.time() - started, 1)

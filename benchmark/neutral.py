@@ -13,6 +13,7 @@ only changes the flags below, never the recorded numbers. Bitwise holds on one m
 which matched it bitwise on the machine before), so on a new machine record the before from a worktree of the earlier
 commit, then check.
 """
+
 import argparse
 import glob
 import hashlib
@@ -25,14 +26,77 @@ import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-STATE = ["--total-timesteps", "1500", "--learning-starts", "400", "--buffer-size", "5000", "--batch-size", "32",
-         "--num-q", "3", "--critic-hidden", "32", "--critic-layers", "1", "--actor-hidden", "32", "--pop-size", "3",
-         "--distill-steps", "2", "--distill-batch-size", "16", "--eval-freq", "300", "--eval-episodes", "2",
-         "--bias-eval-freq", "500", "--print-freq", "0", "--checkpoint-freq", "0"]
-PIXELS = ["--env-id", "cartpole-swingup", "--total-timesteps", "2400", "--learning-starts", "800", "--image-size",
-          "48", "--batch-size", "8", "--buffer-size", "1000", "--actor-hidden", "16", "--critic-hidden", "16",
-          "--feature-dim", "8", "--num-q", "3", "--pop-size", "2", "--distill-steps", "1", "--distill-batch-size", "4",
-          "--eval-freq", "800", "--eval-episodes", "1", "--print-freq", "0", "--fast-render", "--checkpoint-freq", "0"]
+STATE = [
+    "--total-timesteps",
+    "1500",
+    "--learning-starts",
+    "400",
+    "--buffer-size",
+    "5000",
+    "--batch-size",
+    "32",
+    "--num-q",
+    "3",
+    "--critic-hidden",
+    "32",
+    "--critic-layers",
+    "1",
+    "--actor-hidden",
+    "32",
+    "--pop-size",
+    "3",
+    "--distill-steps",
+    "2",
+    "--distill-batch-size",
+    "16",
+    "--eval-freq",
+    "300",
+    "--eval-episodes",
+    "2",
+    "--bias-eval-freq",
+    "500",
+    "--print-freq",
+    "0",
+    "--checkpoint-freq",
+    "0",
+]
+PIXELS = [
+    "--env-id",
+    "cartpole-swingup",
+    "--total-timesteps",
+    "2400",
+    "--learning-starts",
+    "800",
+    "--image-size",
+    "48",
+    "--batch-size",
+    "8",
+    "--buffer-size",
+    "1000",
+    "--actor-hidden",
+    "16",
+    "--critic-hidden",
+    "16",
+    "--feature-dim",
+    "8",
+    "--num-q",
+    "3",
+    "--pop-size",
+    "2",
+    "--distill-steps",
+    "1",
+    "--distill-batch-size",
+    "4",
+    "--eval-freq",
+    "800",
+    "--eval-episodes",
+    "1",
+    "--print-freq",
+    "0",
+    "--fast-render",
+    "--checkpoint-freq",
+    "0",
+]
 VARIATIONS = {
     "defaults": [],
     "backup-mean": ["--backup", "mean"],
@@ -48,12 +112,23 @@ VOLATILE = ("learning_sps", "run_name", "model_path")
 
 
 def command(script, flags, log_dir):
-    return [sys.executable, "-W", "ignore", os.path.join(ROOT, script), *flags, "--threads", "1", "--no-cuda",
-            "--save-model", "--log-dir", log_dir]
+    return [
+        sys.executable,
+        "-W",
+        "ignore",
+        os.path.join(ROOT, script),
+        *flags,
+        "--threads",
+        "1",
+        "--no-cuda",
+        "--save-model",
+        "--log-dir",
+        log_dir,
+    ]
 
 
 def summary_of(stdout: str) -> dict:
-    return json.loads(next(l for l in stdout.splitlines() if l.startswith("summary "))[len("summary "):])
+    return json.loads(next(l for l in stdout.splitlines() if l.startswith("summary "))[len("summary ") :])
 
 
 def fingerprint(summary: dict) -> dict:
@@ -79,8 +154,7 @@ def run(script, flags, log_dir) -> dict:
 def killed_and_resumed(script, flags, checkpoint_freq, log_dir) -> dict:
     """The run SIGKILLed as soon as its first checkpoint exists, then resumed to its end."""
     flags = flags + ["--checkpoint-freq", str(checkpoint_freq)]
-    killed = subprocess.Popen(command(script, flags, log_dir), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                              cwd=ROOT)
+    killed = subprocess.Popen(command(script, flags, log_dir), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
     found = []
     while not found:
         found = glob.glob(os.path.join(log_dir, "*", "checkpoint.pt"))
@@ -89,8 +163,12 @@ def killed_and_resumed(script, flags, checkpoint_freq, log_dir) -> dict:
         time.sleep(0.01)
     killed.send_signal(signal.SIGKILL)
     killed.wait()
-    resumed = subprocess.run([sys.executable, "-W", "ignore", os.path.join(ROOT, script), "--resume",
-                              os.path.dirname(found[0])], capture_output=True, text=True, cwd=ROOT)
+    resumed = subprocess.run(
+        [sys.executable, "-W", "ignore", os.path.join(ROOT, script), "--resume", os.path.dirname(found[0])],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     if resumed.returncode:
         raise SystemExit(f"{script} --resume failed: {resumed.stderr.strip().splitlines()[-1:]}")
     return fingerprint(summary_of(resumed.stdout))
@@ -131,8 +209,9 @@ def main(argv=None):
         recorded = json.load(f)
     differ = [key for key in found if found[key] != recorded.get(key)]
     for key in differ:
-        changed = sorted(k for k in set(found[key]) | set(recorded.get(key, {}))
-                         if found[key].get(k) != recorded.get(key, {}).get(k))
+        changed = sorted(
+            k for k in set(found[key]) | set(recorded.get(key, {})) if found[key].get(k) != recorded.get(key, {}).get(k)
+        )
         print(f"DIFFERS {key}: {', '.join(changed)}")
     print(f"{len(found) - len(differ)} of {len(found)} bitwise identical to {args.check}")
     return 1 if differ else 0

@@ -9,6 +9,7 @@ that decide the numbers, a digest of every installed package (`pip freeze`'s nam
 and the thread count. Our two scripts write the same fields for their own runs (their `provenance()`); only the
 standard library is used here, since a reference's venv need not have what ours has.
 """
+
 import argparse
 import hashlib
 import json
@@ -26,8 +27,7 @@ VERSIONED = ("torch", "mujoco", "gymnasium", "dm_control", "numpy", "kornia")  #
 def git(folder, *words):
     """git's output in `folder`, or None outside a checkout."""
     try:
-        return subprocess.run(["git", "-C", folder, *words], capture_output=True, text=True, timeout=30,
-                              check=True).stdout
+        return subprocess.run(["git", "-C", folder, *words], capture_output=True, text=True, timeout=30, check=True).stdout
     except (OSError, subprocess.SubprocessError):
         return None
 
@@ -48,6 +48,7 @@ def cpu_model():
 
 def reference_provenance(code_dir, threads=None):
     """The record of one reference run whose code is the checkout `code_dir`."""
+
     def version(package):
         try:
             return metadata.version(package)
@@ -59,14 +60,22 @@ def reference_provenance(code_dir, threads=None):
     if code_commit is not None:
         untracked = git(code_dir, "ls-files", "--others", "--exclude-standard") or ""
         difference = (git(code_dir, "diff", "HEAD") or "") + untracked
-    return {"commit": commit and commit.strip(),
-            "dirty": None if commit is None else bool(git(ROOT, "status", "--porcelain", "--untracked-files=no")),
-            "code_dir": os.path.abspath(code_dir), "code_commit": code_commit and code_commit.strip(),
-            "code_dirty": None if difference is None else bool(difference),
-            "code_diff_sha256": None if not difference else hashlib.sha256(difference.encode()).hexdigest(),
-            "python": platform.python_version(), **{name: version(name) for name in VERSIONED},
-            "packages_sha256": installed_digest(), "cpu": cpu_model(), "cpus": os.cpu_count(), "gpu": None,
-            "threads": threads, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    return {
+        "commit": commit and commit.strip(),
+        "dirty": None if commit is None else bool(git(ROOT, "status", "--porcelain", "--untracked-files=no")),
+        "code_dir": os.path.abspath(code_dir),
+        "code_commit": code_commit and code_commit.strip(),
+        "code_dirty": None if difference is None else bool(difference),
+        "code_diff_sha256": None if not difference else hashlib.sha256(difference.encode()).hexdigest(),
+        "python": platform.python_version(),
+        **{name: version(name) for name in VERSIONED},
+        "packages_sha256": installed_digest(),
+        "cpu": cpu_model(),
+        "cpus": os.cpu_count(),
+        "gpu": None,
+        "threads": threads,
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
 
 
 def main(argv=None):

@@ -28,6 +28,7 @@ past each multiple of --eval-freq, a few frames late when the population steps t
 published curves that were not run here: a dashed line each on its env's panel, and a table of their means at the
 chosen frame counts (interpolated inside their frames only), with their sources.
 """
+
 import argparse
 import json
 import os
@@ -59,8 +60,15 @@ def find_runs(folders):
                     parsed = parse_run_name(summary.get("run_name", ""))
                     if parsed and summary.get("eval_history"):
                         env, variant, seed = parsed
-                        runs.append({"path": folder, "env": env, "variant": variant, "seed": seed,
-                                     "eval_history": summary["eval_history"]})
+                        runs.append(
+                            {
+                                "path": folder,
+                                "env": env,
+                                "variant": variant,
+                                "seed": seed,
+                                "eval_history": summary["eval_history"],
+                            }
+                        )
                         continue
                 if not has_events_below and (len(os.path.basename(folder).split("__")) >= 4 or "log.txt" in names):
                     skipped.append((folder, "no event file" + (" (see its log.txt)" if "log.txt" in names else "")))
@@ -84,8 +92,11 @@ def history_scalars(history, tags):
     for tag in tags:
         points = [(r["frames"], r[HISTORY_KEYS[tag]]) for r in history if HISTORY_KEYS.get(tag, "") in r]
         if points:
-            out[tag] = (np.array([p[0] for p in points], dtype=float), np.array([p[1] for p in points], dtype=float),
-                        None)  # no wall times
+            out[tag] = (
+                np.array([p[0] for p in points], dtype=float),
+                np.array([p[1] for p in points], dtype=float),
+                None,
+            )  # no wall times
     return out
 
 
@@ -95,8 +106,13 @@ def load_scalars(path, tags):
     events = EventAccumulator(path, size_guidance={"scalars": 0})
     events.Reload()
     available = set(events.Tags().get("scalars", []))
-    return {tag: tuple(np.array([getattr(e, field) for e in events.Scalars(tag)], dtype=float)
-                       for field in ("step", "value", "wall_time")) for tag in tags if tag in available}
+    return {
+        tag: tuple(
+            np.array([getattr(e, field) for e in events.Scalars(tag)], dtype=float) for field in ("step", "value", "wall_time")
+        )
+        for tag in tags
+        if tag in available
+    }
 
 
 def restore_from_done(run, scalars, tag):
@@ -109,12 +125,17 @@ def restore_from_done(run, scalars, tag):
     with open(done) as f:
         history = json.load(f).get("eval_history") or []
     steps, values, wall_times = scalars[tag]
-    missing = [(r["frames"], r[HISTORY_KEYS[tag]]) for r in history
-               if HISTORY_KEYS[tag] in r and r["frames"] not in set(steps.tolist())]
+    missing = [
+        (r["frames"], r[HISTORY_KEYS[tag]])
+        for r in history
+        if HISTORY_KEYS[tag] in r and r["frames"] not in set(steps.tolist())
+    ]
     if missing:
-        scalars[tag] = (np.concatenate([steps, [m[0] for m in missing]]),
-                        np.concatenate([values, [m[1] for m in missing]]),
-                        None if wall_times is None else np.concatenate([wall_times, [np.nan] * len(missing)]))
+        scalars[tag] = (
+            np.concatenate([steps, [m[0] for m in missing]]),
+            np.concatenate([values, [m[1] for m in missing]]),
+            None if wall_times is None else np.concatenate([wall_times, [np.nan] * len(missing)]),
+        )
         run["restored"] = [m[0] for m in missing]
 
 
@@ -123,8 +144,11 @@ def collect(folders, tag, frames, window=0):
     runs, skipped = find_runs(folders)
     groups = defaultdict(list)
     for run in runs:
-        scalars = (history_scalars(run["eval_history"], [tag]) if "eval_history" in run
-                   else load_scalars(run["path"], [tag, "charts/SPS"]))
+        scalars = (
+            history_scalars(run["eval_history"], [tag])
+            if "eval_history" in run
+            else load_scalars(run["path"], [tag, "charts/SPS"])
+        )
         if "eval_history" not in run:
             restore_from_done(run, scalars, tag)
         if tag not in scalars:
@@ -175,20 +199,31 @@ def provenance_warnings(groups):
             recorded += bool(records)
             for record in records:
                 code = record.get("script") or f"{variant} ({record.get('code_dir')})"
-                algorithm = (record.get("script_sha256") or "")[:12] or (
-                    f"{str(record.get('code_commit'))[:12]}"  # a reference: its commit, + a digest of local changes
-                    f"{'+' + record['code_diff_sha256'][:8] if record.get('code_diff_sha256') else ''}")
+                algorithm = (
+                    (record.get("script_sha256") or "")[:12]
+                    or (
+                        f"{str(record.get('code_commit'))[:12]}"  # a reference: its commit, + a digest of local changes
+                        f"{'+' + record['code_diff_sha256'][:8] if record.get('code_diff_sha256') else ''}"
+                    )
+                )
                 by_code[code]["algorithm"][algorithm].append(label)
                 by_code[code]["packages"][str(record.get("packages_sha256"))[:12]].append(label)
                 by_code[code]["cpu"][str(record.get("gpu") or record.get("cpu"))].append(label)
     lines = []
-    kinds_named = (("algorithm", "versions of the algorithm"), ("packages", "installed packages (pip freeze)"),
-                   ("cpu", "processors (CPU or GPU model: frames/s are not comparable, numbers may differ in rounding)"))
+    kinds_named = (
+        ("algorithm", "versions of the algorithm"),
+        ("packages", "installed packages (pip freeze)"),
+        ("cpu", "processors (CPU or GPU model: frames/s are not comparable, numbers may differ in rounding)"),
+    )
     for code, kinds in sorted(by_code.items()):
         for kind, what in kinds_named:
             if len(kinds[kind]) > 1:
-                lines.append(f"mixed provenance: {code} runs mix {what}: " + "; ".join(
-                    f"{digest}: {', '.join(sorted(set(labels)))}" for digest, labels in sorted(kinds[kind].items())))
+                lines.append(
+                    f"mixed provenance: {code} runs mix {what}: "
+                    + "; ".join(
+                        f"{digest}: {', '.join(sorted(set(labels)))}" for digest, labels in sorted(kinds[kind].items())
+                    )
+                )
     if recorded and unrecorded:
         lines.append(f"mixed provenance: no provenance.json for {', '.join(unrecorded)}")
     return lines
@@ -207,14 +242,12 @@ def value_at(run, frame, window=0):
 
 
 def score_table(groups, frames, tag, window=0, digits=1):
-    lines = [f"| env | variant | seeds | " + " | ".join(f"{f:,} frames" for f in frames) + " |",
-             "|-|-|-|" + "-|" * len(frames)]
+    lines = ["| env | variant | seeds | " + " | ".join(f"{f:,} frames" for f in frames) + " |", "|-|-|-|" + "-|" * len(frames)]
     for (env, variant), members in sorted(groups.items()):
         cells = []
         for f in frames:
             values = [v for v in (value_at(run, f, window) for run in members) if v is not None]
-            cells.append(f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f} (n={len(values)})" if values
-                         else "—")
+            cells.append(f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f} (n={len(values)})" if values else "—")
         lines.append(f"| {env} | {variant} | {len(members)} | " + " | ".join(cells) + " |")
     how = f", each seed's mean over the {window:,} frames up to each column" if window else ""
     return [f"Mean ± std over seeds of `{tag}` (population std, n seeds{how})", ""] + lines
@@ -235,8 +268,10 @@ def rate_from(run, frame):
 def speed_table(groups, learning_from=None):
     """frames/s per variant: the runs' last charts/SPS (whole run) and, with `learning_from`, the rate_from it on."""
     extra = [] if learning_from is None else [f"frames/s from {learning_from:,} frames on (event times)"]
-    lines = ["| env | variant | " + " | ".join(["frames/s (mean ± std over seeds, whole run)"] + extra) + " |",
-             "|-|-|-|" + "-|" * len(extra)]
+    lines = [
+        "| env | variant | " + " | ".join(["frames/s (mean ± std over seeds, whole run)"] + extra) + " |",
+        "|-|-|-|" + "-|" * len(extra),
+    ]
     cell = lambda v: f"{np.mean(v):.1f} ± {np.std(v):.1f}" if v else "—"
     for (env, variant), members in sorted(groups.items()):
         cells = [cell([run["sps"] for run in members if "sps" in run])]
@@ -249,9 +284,12 @@ def speed_table(groups, learning_from=None):
 def seed_table(groups, frames, tag, window=0, digits=1, learning_from=None):
     """--per-seed: each seed's value at each frame count and its frames/s (two seeds are read one by one)."""
     extra = [] if learning_from is None else [f"frames/s from {learning_from:,} on"]
-    lines = [f"Each seed's `{tag}`", "", "| env | variant | seed | " + " | ".join(
-             [f"{f:,} frames" for f in frames] + ["frames/s (whole run)"] + extra) + " |",
-             "|-|-|-|" + "-|" * (len(frames) + 1 + len(extra))]
+    lines = [
+        f"Each seed's `{tag}`",
+        "",
+        "| env | variant | seed | " + " | ".join([f"{f:,} frames" for f in frames] + ["frames/s (whole run)"] + extra) + " |",
+        "|-|-|-|" + "-|" * (len(frames) + 1 + len(extra)),
+    ]
     number = lambda v, d: "—" if v is None else f"{v:.{d}f}"
     for (env, variant), members in sorted(groups.items()):
         for run in sorted(members, key=lambda r: r["seed"]):
@@ -276,9 +314,12 @@ def aggregate_tables(groups, frames, tag, reference, reps=2000, window=0, digits
     envs = sorted({env for env, _ in groups})
     variants = sorted({variant for _, variant in groups})
     iqm = lambda scores: np.array([metrics.aggregate_iqm(scores)])
-    lines = [f"Interquartile mean (IQM) of `{tag}` over seeds, [95% stratified-bootstrap CI], {reps} bootstrap "
-             f"samples (rliable)", "", "| env | variant | " + " | ".join(f"{f:,} frames" for f in frames) + " |",
-             "|-|-|" + "-|" * len(frames)]
+    lines = [
+        f"Interquartile mean (IQM) of `{tag}` over seeds, [95% stratified-bootstrap CI], {reps} bootstrap samples (rliable)",
+        "",
+        "| env | variant | " + " | ".join(f"{f:,} frames" for f in frames) + " |",
+        "|-|-|" + "-|" * len(frames),
+    ]
     for env in envs:
         for variant in variants:
             if (env, variant) not in groups:
@@ -290,21 +331,30 @@ def aggregate_tables(groups, frames, tag, reference, reps=2000, window=0, digits
                     cells.append("—")
                     continue
                 point, ci = rly.get_interval_estimates({"x": np.array(values)[:, None]}, iqm, reps=reps)
-                cells.append(f"{point['x'][0]:.{digits}f} [{ci['x'][0, 0]:.{digits}f}, {ci['x'][1, 0]:.{digits}f}] "
-                             f"(n={len(values)})")
+                cells.append(
+                    f"{point['x'][0]:.{digits}f} [{ci['x'][0, 0]:.{digits}f}, {ci['x'][1, 0]:.{digits}f}] (n={len(values)})"
+                )
             lines.append(f"| {env} | {variant} | " + " | ".join(cells) + " |")
     aggregates = {}
     if reference not in variants:
         return lines + ["", f"(no aggregate over envs: the reference variant {reference!r} has no runs)"], aggregates
-    lines += ["", f"Over envs, per variant (only the envs where it and `{reference}` both have runs): IQM of scores "
-              f"divided by `{reference}`'s mean score in each env, and P(a run of the variant beats a run of "
-              f"`{reference}`) averaged over those envs, each [95% stratified-bootstrap CI]", "",
-              "| variant | envs | frames | normalised IQM | P(variant > " + reference + ") |", "|-|-|-|-|-|"]
+    lines += [
+        "",
+        f"Over envs, per variant (only the envs where it and `{reference}` both have runs): IQM of scores "
+        f"divided by `{reference}`'s mean score in each env, and P(a run of the variant beats a run of "
+        f"`{reference}`) averaged over those envs, each [95% stratified-bootstrap CI]",
+        "",
+        "| variant | envs | frames | normalised IQM | P(variant > " + reference + ") |",
+        "|-|-|-|-|-|",
+    ]
     for f in frames:
         aggregates[f] = {}
         for variant in variants:
-            shared = [env for env in envs if score_matrix(groups, env, variant, f, window)
-                      and score_matrix(groups, env, reference, f, window)]
+            shared = [
+                env
+                for env in envs
+                if score_matrix(groups, env, variant, f, window) and score_matrix(groups, env, reference, f, window)
+            ]
             if not shared:
                 continue
             mine = [score_matrix(groups, env, variant, f, window) for env in shared]
@@ -332,8 +382,9 @@ def plot_aggregates(aggregates, path, reference):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(aggregates), figsize=(4 * len(aggregates), 0.5 * len(next(iter(
-        aggregates.values()))) + 1.5), squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(aggregates), figsize=(4 * len(aggregates), 0.5 * len(next(iter(aggregates.values()))) + 1.5), squeeze=False
+    )
     for ax, (frame, by_variant) in zip(axes[0], aggregates.items()):
         names = sorted(by_variant)
         points = np.array([by_variant[n][0] for n in names])
@@ -359,25 +410,42 @@ def read_published(paths):
         with open(path, newline="") as f:
             for row in csv.DictReader(f):
                 out[(row["env"], row["label"])].append(row)
-    return {key: {"steps": np.array([int(r["frames"]) for r in rows]),
-                  "values": np.array([float(r["mean"]) for r in rows]),
-                  "std": np.array([float(r["std"]) for r in rows]), "seeds": int(rows[0]["seeds"]),
-                  "source": rows[0]["source"]}
-            for key, rows in ((key, sorted(rows, key=lambda r: int(r["frames"]))) for key, rows in out.items())}
+    return {
+        key: {
+            "steps": np.array([int(r["frames"]) for r in rows]),
+            "values": np.array([float(r["mean"]) for r in rows]),
+            "std": np.array([float(r["std"]) for r in rows]),
+            "seeds": int(rows[0]["seeds"]),
+            "source": rows[0]["source"],
+        }
+        for key, rows in ((key, sorted(rows, key=lambda r: int(r["frames"]))) for key, rows in out.items())
+    }
 
 
 def published_table(published, frames, digits=1):
     """Their means (± their std) at the frame counts, interpolated between their points, never beyond them."""
-    lines = ["Published, not run here (mean ± std over their seeds, interpolated between their frames)", "",
-             "| env | published | seeds | " + " | ".join(f"{f:,} frames" for f in frames) + " |",
-             "|-|-|-|" + "-|" * len(frames)]
+    lines = [
+        "Published, not run here (mean ± std over their seeds, interpolated between their frames)",
+        "",
+        "| env | published | seeds | " + " | ".join(f"{f:,} frames" for f in frames) + " |",
+        "|-|-|-|" + "-|" * len(frames),
+    ]
     for (env, label), ref in sorted(published.items()):
-        cells = [f"{np.interp(f, ref['steps'], ref['values']):.{digits}f} ± "
-                 f"{np.interp(f, ref['steps'], ref['std']):.{digits}f}"
-                 if ref["steps"][0] <= f <= ref["steps"][-1] else "—" for f in frames]
+        cells = [
+            f"{np.interp(f, ref['steps'], ref['values']):.{digits}f} ± {np.interp(f, ref['steps'], ref['std']):.{digits}f}"
+            if ref["steps"][0] <= f <= ref["steps"][-1]
+            else "—"
+            for f in frames
+        ]
         lines.append(f"| {env} | {label} | {ref['seeds']} | " + " | ".join(cells) + " |")
-    return lines + [""] + [f"- {label}: {source}" for label, source in
-                           sorted({(label, ref["source"]) for (_, label), ref in published.items()})]
+    return (
+        lines
+        + [""]
+        + [
+            f"- {label}: {source}"
+            for label, source in sorted({(label, ref["source"]) for (_, label), ref in published.items()})
+        ]
+    )
 
 
 def plot_curves(groups, path, tag, published=None):
@@ -394,8 +462,9 @@ def plot_curves(groups, path, tag, published=None):
                 continue
             # at every frame, the seeds whose runs reach it (a shorter seed drops out instead of cutting the curve)
             grid = np.unique(np.concatenate([run["steps"] for run in members]))
-            curves = np.stack([np.where(grid <= run["steps"][-1], np.interp(grid, run["steps"], run["values"]), np.nan)
-                               for run in members])
+            curves = np.stack(
+                [np.where(grid <= run["steps"][-1], np.interp(grid, run["steps"], run["values"]), np.nan) for run in members]
+            )
             mean, std = np.nanmean(curves, 0), np.nanstd(curves, 0)
             ax.plot(grid, mean, label=f"{variant} (n={len(members)} seeds)")
             ax.fill_between(grid, mean - std, mean + std, alpha=0.25)
@@ -417,25 +486,39 @@ def main(argv=None):
     parser.add_argument("folders", nargs="+", help="folders to search for TensorBoard runs")
     parser.add_argument("--frames", nargs="+", type=int, default=[100_000, 500_000], help="frame counts of the table")
     parser.add_argument("--tag", default="eval/return")
-    parser.add_argument("--window", type=int, default=0,
-                        help="average each seed's points over this many frames up to each column (0: interpolate)")
+    parser.add_argument(
+        "--window",
+        type=int,
+        default=0,
+        help="average each seed's points over this many frames up to each column (0: interpolate)",
+    )
     parser.add_argument("--digits", type=int, default=1, help="decimals in the table (e.g. 3 for losses/alpha)")
     parser.add_argument("--out", help="where curves.png and table.md go (default: the first folder)")
     parser.add_argument("--reference", default="sac", help="the variant that normalises scores in aggregate.md")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap samples of each confidence interval")
-    parser.add_argument("--learning-from", type=int, metavar="FRAME",
-                        help="add frames/s from FRAME on (e.g. the learning phase), from the --tag points' event times")
-    parser.add_argument("--per-seed", action="store_true",
-                        help="add a table of each seed's values and frames/s below the mean +/- std ones")
-    parser.add_argument("--published", action="append", default=[], metavar="CSV",
-                        help="published curves to draw and tabulate beside the runs (env,label,frames,mean,std,"
-                             "seeds,source)")
+    parser.add_argument(
+        "--learning-from",
+        type=int,
+        metavar="FRAME",
+        help="add frames/s from FRAME on (e.g. the learning phase), from the --tag points' event times",
+    )
+    parser.add_argument(
+        "--per-seed", action="store_true", help="add a table of each seed's values and frames/s below the mean +/- std ones"
+    )
+    parser.add_argument(
+        "--published",
+        action="append",
+        default=[],
+        metavar="CSV",
+        help="published curves to draw and tabulate beside the runs (env,label,frames,mean,std,seeds,source)",
+    )
     args = parser.parse_args(argv)
     try:
         published = read_published(args.published)
     except (OSError, KeyError, ValueError) as error:
-        parser.error(f"--published: {type(error).__name__}: {error} (a CSV with columns "
-                     f"env,label,frames,mean,std,seeds,source)")
+        parser.error(
+            f"--published: {type(error).__name__}: {error} (a CSV with columns env,label,frames,mean,std,seeds,source)"
+        )
     out = args.out or args.folders[0]
     groups, skipped = collect(args.folders, args.tag, args.frames, args.window)
     for path, reason in skipped:
@@ -444,19 +527,28 @@ def main(argv=None):
         print(f"no usable runs below {', '.join(args.folders)}", file=sys.stderr)
         return 1
     warnings = provenance_warnings(groups)  # printed and written with the table
-    restored = [f"- {run['path']}: {args.tag} at frame(s) {', '.join(f'{int(f):,}' for f in run['restored'])} from "
-                f"its job's done.json (missing from its TensorBoard run: purged by a resume before be40596)"
-                for members in groups.values() for run in members if run.get("restored")]
+    restored = [
+        f"- {run['path']}: {args.tag} at frame(s) {', '.join(f'{int(f):,}' for f in run['restored'])} from "
+        f"its job's done.json (missing from its TensorBoard run: purged by a resume before be40596)"
+        for members in groups.values()
+        for run in members
+        if run.get("restored")
+    ]
     warnings += ["Restored evaluations:"] + restored if restored else []
     os.makedirs(out, exist_ok=True)
     plot_curves(groups, os.path.join(out, "curves.png"), args.tag, published)
-    per_seed = [""] + seed_table(groups, args.frames, args.tag, args.window, args.digits,
-                                 args.learning_from) if args.per_seed else []
-    text = "\n".join(score_table(groups, args.frames, args.tag, args.window, args.digits)
-                     + ([""] + published_table(published, args.frames, args.digits) if published else [])
-                     + [""] + speed_table(groups, args.learning_from) + per_seed
-                     + ([""] + ["Skipped:"] + [f"- {p}: {r}" for p, r in skipped] if skipped else [])
-                     + ([""] + warnings if warnings else []))
+    per_seed = (
+        [""] + seed_table(groups, args.frames, args.tag, args.window, args.digits, args.learning_from) if args.per_seed else []
+    )
+    text = "\n".join(
+        score_table(groups, args.frames, args.tag, args.window, args.digits)
+        + ([""] + published_table(published, args.frames, args.digits) if published else [])
+        + [""]
+        + speed_table(groups, args.learning_from)
+        + per_seed
+        + ([""] + ["Skipped:"] + [f"- {p}: {r}" for p, r in skipped] if skipped else [])
+        + ([""] + warnings if warnings else [])
+    )
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(text + "\n")
     print(text)
@@ -466,8 +558,7 @@ def main(argv=None):
     except ImportError:
         print("aggregate.md skipped: pip install rliable (benchmark/requirements.txt)")
         return 0
-    lines, aggregates = aggregate_tables(groups, args.frames, args.tag, args.reference, args.reps, args.window,
-                                         args.digits)
+    lines, aggregates = aggregate_tables(groups, args.frames, args.tag, args.reference, args.reps, args.window, args.digits)
     with open(os.path.join(out, "aggregate.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
     print("\n".join(lines))

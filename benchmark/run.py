@@ -45,6 +45,7 @@ Every reference job's folder gets a `provenance.json` written by the reference's
 (benchmark/provenance.py): its code's commit and a digest of any change to it, this project's commit, the versions;
 our scripts write theirs into their run folders.
 """
+
 import argparse
 import concurrent.futures
 import json
@@ -64,15 +65,58 @@ VARIANTS = {
     "sac": ["--pop-size", "0", "--num-q", "2", "--backup", "min"],  # the SAC baseline (on pixels: plain DrQ)
     # SAC mode on CleanRL's sac_continuous_action.py settings (give its size with --extra "--critic-hidden 256
     # --critic-layers 2"); everything else there (batch 256, tau, gamma, alpha_0 = 1) is already the same
-    "sac-cleanrl": ["--pop-size", "0", "--num-q", "2", "--backup", "min", "--q-lr", "1e-3", "--policy-lr", "3e-4",
-                    "--alpha-lr", "1e-3", "--policy-delay-compensation", "--target-frequency", "1",
-                    "--next-action-actor", "online", "--actor-q", "min", "--critic-norm", "none",
-                    "--critic-activation", "relu", "--actor-log-std", "tanh", "--max-grad-norm", "0"],
+    "sac-cleanrl": [
+        "--pop-size",
+        "0",
+        "--num-q",
+        "2",
+        "--backup",
+        "min",
+        "--q-lr",
+        "1e-3",
+        "--policy-lr",
+        "3e-4",
+        "--alpha-lr",
+        "1e-3",
+        "--policy-delay-compensation",
+        "--target-frequency",
+        "1",
+        "--next-action-actor",
+        "online",
+        "--actor-q",
+        "min",
+        "--critic-norm",
+        "none",
+        "--critic-activation",
+        "relu",
+        "--actor-log-std",
+        "tanh",
+        "--max-grad-norm",
+        "0",
+    ],
     # ERL-TD (population, K = 4 TV critics, distillation, mean-Q actor) on sac-cleanrl's SAC core: its learning
     # rates, temperature schedule, target updates, a' from the actor, plain ReLU critics, tanh log-std, no clipping
-    "erltd-cleanrl": ["--q-lr", "1e-3", "--policy-lr", "3e-4", "--alpha-lr", "1e-3", "--policy-delay-compensation",
-                      "--target-frequency", "1", "--next-action-actor", "online", "--critic-norm", "none",
-                      "--critic-activation", "relu", "--actor-log-std", "tanh", "--max-grad-norm", "0"],
+    "erltd-cleanrl": [
+        "--q-lr",
+        "1e-3",
+        "--policy-lr",
+        "3e-4",
+        "--alpha-lr",
+        "1e-3",
+        "--policy-delay-compensation",
+        "--target-frequency",
+        "1",
+        "--next-action-actor",
+        "online",
+        "--critic-norm",
+        "none",
+        "--critic-activation",
+        "relu",
+        "--actor-log-std",
+        "tanh",
+        "--max-grad-norm",
+        "0",
+    ],
     "tv": ["--backup", "tv"],  # Fig. 7(b)
     "mean": ["--backup", "mean"],  # Fig. 7(b) NV
     "var": ["--backup", "nt"],  # Fig. 7(b) NT
@@ -88,8 +132,16 @@ VARIANTS = {
     "noise-per-batch": ["--noise-per", "batch"],
     "every-update-actor-steps": ["--episode-actor-steps", "every-update"],
     # and their log pi: the tanh correction with 1e-7 inside the log
-    "authors-flags+tanh-epsilon": ["--mutation", "distill-authors", "--noise-per", "batch", "--episode-actor-steps",
-                                   "every-update", "--tanh-correction", "epsilon"],
+    "authors-flags+tanh-epsilon": [
+        "--mutation",
+        "distill-authors",
+        "--noise-per",
+        "batch",
+        "--episode-actor-steps",
+        "every-update",
+        "--tanh-correction",
+        "epsilon",
+    ],
     **{f"k{k}": ["--num-q", str(k)] for k in (2, 3, 4, 5)},  # Fig. 7(c)
 }
 # sac-cleanrl with one of the authors' settings switched back on at a time (which of them makes SAC start late)
@@ -116,8 +168,19 @@ def job_dir(out, env_id, variant, seed):
 
 
 def job_command(env_id, variant, seed, flags, total_timesteps, threads, extra):
-    cmd = [os.path.join(ROOT, script_for(env_id)), "--env-id", env_id, "--seed", str(seed), "--exp-name", variant,
-           "--log-dir", "runs", "--threads", str(threads)]
+    cmd = [
+        os.path.join(ROOT, script_for(env_id)),
+        "--env-id",
+        env_id,
+        "--seed",
+        str(seed),
+        "--exp-name",
+        variant,
+        "--log-dir",
+        "runs",
+        "--threads",
+        str(threads),
+    ]
     if total_timesteps:
         cmd += ["--total-timesteps", str(total_timesteps)]
     return cmd + extra + flags  # the variant's own flags come last and win over --extra
@@ -130,14 +193,42 @@ def cleanrl_command(python, script, env_id, seed, total_timesteps, extra):
 
 def authors_command(python, authors_dir, env_id, seed, total_timesteps, extra):
     compat = os.path.join(ROOT, "benchmark", "authors_compat.py")
-    return [python, compat, "--authors-dir", authors_dir, "--total-timesteps", str(total_timesteps or 1_000_000),
-            "--exp-name", "authors", "--log-dir", "runs", "--", f"-env={env_id}", f"-seed={seed}", *extra]
+    return [
+        python,
+        compat,
+        "--authors-dir",
+        authors_dir,
+        "--total-timesteps",
+        str(total_timesteps or 1_000_000),
+        "--exp-name",
+        "authors",
+        "--log-dir",
+        "runs",
+        "--",
+        f"-env={env_id}",
+        f"-seed={seed}",
+        *extra,
+    ]
 
 
 def drq_command(python, drq_dir, env_id, seed, total_timesteps, batch_size, extra):
     compat = os.path.join(ROOT, "benchmark", "drq_compat.py")
-    cmd = [python, compat, "--drq-dir", drq_dir, "--env-id", env_id, "--seed", str(seed), "--total-timesteps",
-           str(total_timesteps or 500_000), "--exp-name", "drq-authors", "--log-dir", "runs"]
+    cmd = [
+        python,
+        compat,
+        "--drq-dir",
+        drq_dir,
+        "--env-id",
+        env_id,
+        "--seed",
+        str(seed),
+        "--total-timesteps",
+        str(total_timesteps or 500_000),
+        "--exp-name",
+        "drq-authors",
+        "--log-dir",
+        "runs",
+    ]
     return cmd + (["--batch-size", str(batch_size)] if batch_size else []) + extra
 
 
@@ -150,8 +241,9 @@ def write_reference_provenance(cmd, workdir, code_dir, threads, resumed_from=Non
     start and one for each resume (`resumed_from`: the checkpoint it continues), each written by the reference's own
     python (its versions, not ours), so that a job continued on other software says so."""
     script = os.path.join(ROOT, "benchmark", "provenance.py")
-    printed = subprocess.run([cmd[0], script, "--code-dir", code_dir, "--threads", str(threads or 1)],
-                             capture_output=True, text=True, check=False).stdout
+    printed = subprocess.run(
+        [cmd[0], script, "--code-dir", code_dir, "--threads", str(threads or 1)], capture_output=True, text=True, check=False
+    ).stdout
     try:
         record = json.loads(printed)
     except ValueError:  # their python could not run it: say so in the record rather than lose the job's others
@@ -175,15 +267,20 @@ def extra_value(extra, flag):
 
 def latest_checkpoint(workdir):
     """The run folder (relative to `workdir`) of the newest `runs/*/checkpoint.pt` in a job folder, or None."""
-    found = [os.path.join(folder, "checkpoint.pt") for folder, _, names in os.walk(os.path.join(workdir, "runs"))
-             if "checkpoint.pt" in names]
+    found = [
+        os.path.join(folder, "checkpoint.pt")
+        for folder, _, names in os.walk(os.path.join(workdir, "runs"))
+        if "checkpoint.pt" in names
+    ]
     return os.path.relpath(os.path.dirname(max(found, key=os.path.getmtime)), workdir) if found else None
 
 
 def strict_summary(text):
     """The script's summary line as JSON; NaN or infinity (not JSON) make the job count as failed."""
+
     def refuse(constant):
         raise ValueError(f"summary holds {constant}")
+
     try:
         return json.loads(text, parse_constant=refuse)
     except ValueError:
@@ -210,8 +307,7 @@ def run_job(cmd, workdir, threads=None, reference="cleanrl", code_dir=None):
             if name != "log.txt" and os.path.isdir(os.path.join(workdir, name)):
                 shutil.rmtree(os.path.join(workdir, name))
     if not ours:
-        write_reference_provenance(cmd, workdir, code_dir or os.path.dirname(os.path.abspath(cmd[1])), threads,
-                                   resume)
+        write_reference_provenance(cmd, workdir, code_dir or os.path.dirname(os.path.abspath(cmd[1])), threads, resume)
     env = dict(os.environ)
     if not ours:  # CleanRL: its package on the path, torch's threads from OMP_NUM_THREADS
         env["PYTHONPATH"] = os.path.dirname(os.path.dirname(os.path.abspath(cmd[1])))
@@ -220,17 +316,19 @@ def run_job(cmd, workdir, threads=None, reference="cleanrl", code_dir=None):
         if resume:
             log.write(f"\n[benchmark/run.py] resuming from {resume if not ours else resume + '/checkpoint.pt'}\n")
             log.flush()
-        rc = subprocess.run([sys.executable, "-W", "ignore", *cmd] if ours else cmd, stdout=log,
-                            stderr=subprocess.STDOUT, cwd=workdir, env=env).returncode
+        rc = subprocess.run(
+            [sys.executable, "-W", "ignore", *cmd] if ours else cmd, stdout=log, stderr=subprocess.STDOUT, cwd=workdir, env=env
+        ).returncode
     if not ours:
-        has_events = any(n.startswith("events.out.tfevents") for _, _, ns in os.walk(os.path.join(workdir, "runs"))
-                         for n in ns)
+        has_events = any(
+            n.startswith("events.out.tfevents") for _, _, ns in os.walk(os.path.join(workdir, "runs")) for n in ns
+        )
         return rc, ({"reference": reference, "command": cmd} if rc == 0 and has_events else None)
     summary = None
     with open(os.path.join(workdir, "log.txt")) as log:
         for line in log:
             if line.startswith("summary "):
-                summary = strict_summary(line[len("summary "):])
+                summary = strict_summary(line[len("summary ") :])
     return rc, summary
 
 
@@ -295,8 +393,12 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env-ids", nargs="+", default=["Hopper-v4"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
-    parser.add_argument("--variants", nargs="+", default=["erltd", "sac"],
-                        help=f"named variants ({', '.join(VARIANTS)}) or NAME='FLAGS' for a new one")
+    parser.add_argument(
+        "--variants",
+        nargs="+",
+        default=["erltd", "sac"],
+        help=f"named variants ({', '.join(VARIANTS)}) or NAME='FLAGS' for a new one",
+    )
     parser.add_argument("--total-timesteps", type=int, default=0, help="frames per job (0: the script's default)")
     parser.add_argument("--extra", default="", help="flags added to every job, e.g. '--critic-hidden 256'")
     parser.add_argument("--out", default=os.path.join(ROOT, "benchmark", "out", "grid"))
@@ -305,9 +407,12 @@ def main(argv=None):
     parser.add_argument("--gpus", type=float, default=0.0, help="GPUs per job (Ray only; the scripts pick CUDA)")
     parser.add_argument("--ray", action="store_true", help="run the jobs as tasks of a local Ray")
     parser.add_argument("--ray-address", help="address of a Ray cluster (implies --ray)")
-    parser.add_argument("--ray-shared-out", action="store_true",
-                        help="Ray jobs run in their folders under --out, which every node must mount at the same path; "
-                             "then lost or interrupted jobs resume from their checkpoints")
+    parser.add_argument(
+        "--ray-shared-out",
+        action="store_true",
+        help="Ray jobs run in their folders under --out, which every node must mount at the same path; "
+        "then lost or interrupted jobs resume from their checkpoints",
+    )
     parser.add_argument("--progress-every", type=float, default=30.0, help="seconds between progress lines")
     parser.add_argument("--cleanrl-python", help="python of the venv that runs CleanRL (for the variant cleanrl)")
     parser.add_argument("--cleanrl-script", help="CleanRL's sac_continuous_action.py (for the variant cleanrl)")
@@ -317,8 +422,11 @@ def main(argv=None):
     parser.add_argument("--authors-extra", default="", help="run_re2.py flags of every authors job, e.g. '-pop_size=5'")
     parser.add_argument("--drq-python", help="python of the venv that runs DrQ's code (variant drq-authors)")
     parser.add_argument("--drq-dir", help="a checkout of denisyarats/drq (for the variant drq-authors)")
-    parser.add_argument("--drq-extra", default="", help="drq_compat.py flags of every drq-authors job, e.g. "
-                                                        "'--eval-freq 10000' (the batch size: --extra's)")
+    parser.add_argument(
+        "--drq-extra",
+        default="",
+        help="drq_compat.py flags of every drq-authors job, e.g. '--eval-freq 10000' (the batch size: --extra's)",
+    )
     args = parser.parse_args(argv)
 
     variants = {}
@@ -331,8 +439,7 @@ def main(argv=None):
                 parser.error("the variant cleanrl runs on the local pool only (drop --ray)")
             variants[name] = None
         elif name == "authors":
-            if not (args.authors_python and args.authors_dir
-                    and os.path.isfile(os.path.join(args.authors_dir, "run_re2.py"))):
+            if not (args.authors_python and args.authors_dir and os.path.isfile(os.path.join(args.authors_dir, "run_re2.py"))):
                 parser.error("the variant authors needs --authors-python and an --authors-dir that holds run_re2.py")
             if args.ray or args.ray_address:
                 parser.error("the variant authors runs on the local pool only (drop --ray)")
@@ -365,16 +472,30 @@ def main(argv=None):
                 code_dir = None
                 if name == "authors":
                     code_dir = os.path.abspath(args.authors_dir)
-                    cmd = authors_command(args.authors_python, code_dir, env_id, seed, args.total_timesteps,
-                                          shlex.split(args.authors_extra))
+                    cmd = authors_command(
+                        args.authors_python, code_dir, env_id, seed, args.total_timesteps, shlex.split(args.authors_extra)
+                    )
                 elif name == "drq-authors":
                     code_dir = os.path.abspath(args.drq_dir)
-                    cmd = drq_command(args.drq_python, code_dir, env_id, seed, args.total_timesteps,
-                                      extra_value(extra, "--batch-size"), shlex.split(args.drq_extra))
+                    cmd = drq_command(
+                        args.drq_python,
+                        code_dir,
+                        env_id,
+                        seed,
+                        args.total_timesteps,
+                        extra_value(extra, "--batch-size"),
+                        shlex.split(args.drq_extra),
+                    )
                     cmd += ["--threads", str(args.threads)]
                 elif flags is None:
-                    cmd = cleanrl_command(args.cleanrl_python, args.cleanrl_script, env_id, seed,
-                                          args.total_timesteps, shlex.split(args.cleanrl_extra))
+                    cmd = cleanrl_command(
+                        args.cleanrl_python,
+                        args.cleanrl_script,
+                        env_id,
+                        seed,
+                        args.total_timesteps,
+                        shlex.split(args.cleanrl_extra),
+                    )
                 else:
                     cmd = job_command(env_id, name, seed, flags, args.total_timesteps, args.threads, extra)
                 jobs.append((workdir, cmd, name if name in REFERENCES else None, code_dir))
@@ -383,8 +504,11 @@ def main(argv=None):
 
     def progress(running):
         elapsed = int(time.time() - start)
-        print(f"[{elapsed // 3600}h{elapsed % 3600 // 60:02d}m{elapsed % 60:02d}s] done {done}/{len(jobs)}, "
-              f"running {running}, failed {len(failed)}", flush=True)
+        print(
+            f"[{elapsed // 3600}h{elapsed % 3600 // 60:02d}m{elapsed % 60:02d}s] done {done}/{len(jobs)}, "
+            f"running {running}, failed {len(failed)}",
+            flush=True,
+        )
 
     def record(workdir, rc, summary):
         nonlocal done
@@ -404,8 +528,10 @@ def main(argv=None):
         tree = shipped_tree()  # the tracked files only: whatever else lies in the checkout stays here
         ray.init(address=args.ray_address, runtime_env={"working_dir": tree}, log_to_driver=False)
         remote = ray.remote(num_cpus=args.threads, num_gpus=args.gpus)(run_job_on_ray_worker)
-        pending = {remote.remote(cmd, os.path.abspath(workdir) if args.ray_shared_out else None): workdir
-                   for workdir, cmd, _, _ in jobs}
+        pending = {
+            remote.remote(cmd, os.path.abspath(workdir) if args.ray_shared_out else None): workdir
+            for workdir, cmd, _, _ in jobs
+        }
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=args.progress_every)
             for ref in ready:
@@ -424,11 +550,14 @@ def main(argv=None):
         shutil.rmtree(tree, ignore_errors=True)
     elif jobs:
         with concurrent.futures.ThreadPoolExecutor(args.workers) as pool:
-            pending = {pool.submit(run_job, cmd, workdir, args.threads, reference or "cleanrl", code_dir): workdir
-                       for workdir, cmd, reference, code_dir in jobs}
+            pending = {
+                pool.submit(run_job, cmd, workdir, args.threads, reference or "cleanrl", code_dir): workdir
+                for workdir, cmd, reference, code_dir in jobs
+            }
             while pending:
-                finished, _ = concurrent.futures.wait(pending, timeout=args.progress_every,
-                                                      return_when=concurrent.futures.FIRST_COMPLETED)
+                finished, _ = concurrent.futures.wait(
+                    pending, timeout=args.progress_every, return_when=concurrent.futures.FIRST_COMPLETED
+                )
                 for future in finished:
                     workdir = pending.pop(future)
                     try:

@@ -12,8 +12,14 @@ def assert_one_line_error(script, flags, message, **env):
     """Run a script with bad flags: it must exit non-zero with one line on stderr that contains `message`."""
     import subprocess
 
-    result = subprocess.run([sys.executable, "-W", "ignore", os.path.join(ROOT, script), *flags], capture_output=True,
-                            text=True, timeout=120, cwd=ROOT, env=dict(os.environ, **env))
+    result = subprocess.run(
+        [sys.executable, "-W", "ignore", os.path.join(ROOT, script), *flags],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+        env=dict(os.environ, **env),
+    )
     assert result.returncode != 0 and "Traceback" not in result.stderr
     lines = [line for line in result.stderr.strip().splitlines() if line.strip()]
     assert len(lines) == 1 and message in lines[0], result.stderr
@@ -31,8 +37,12 @@ def assert_resumed_frames_per_second_are_its_own(run_dir, resumed_at):
     files = sorted(glob.glob(os.path.join(run_dir, "events.out.tfevents.*")), key=os.path.getmtime)
     events = list(EventFileLoader(files[-1]).Load())  # the resumed process's file
     opened = events[0].wall_time
-    logged = [(e.step, e.wall_time, float(make_ndarray(value.tensor)) if value.HasField("tensor") else value.simple_value)
-              for e in events for value in e.summary.value if value.tag == "charts/SPS"]
+    logged = [
+        (e.step, e.wall_time, float(make_ndarray(value.tensor)) if value.HasField("tensor") else value.simple_value)
+        for e in events
+        for value in e.summary.value
+        if value.tag == "charts/SPS"
+    ]
     assert len(files) == 2 and logged, files
     for step, wall_time, sps in logged:
         assert step > resumed_at and sps <= 1.2 * (step - resumed_at) / (wall_time - opened) + 1, (step, sps)
@@ -46,8 +56,10 @@ def assert_scalars_as_uninterrupted(run_dir, whole_dir, resumed_at):
     def scalars(folder):
         events = EventAccumulator(folder, size_guidance={"scalars": 0})
         events.Reload()
-        return {tag: [(e.step, e.value) for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]
-                if tag != "charts/SPS"}
+        return {
+            tag: [(e.step, e.value) for e in events.Scalars(tag)] for tag in events.Tags()["scalars"] if tag != "charts/SPS"
+        }
+
     mine, theirs = scalars(run_dir), scalars(whole_dir)
     assert any(step == resumed_at for points in theirs.values() for step, _ in points)  # the case that can break
     assert mine.keys() == theirs.keys()

@@ -1,5 +1,6 @@
 """benchmark/authors_compat.py (the authors' code on gymnasium) and the variant `authors` of benchmark/run.py, on a
 stand-in checkout that calls the same gym API, Parameters and logger as their run_re2.py."""
+
 import logging
 import os
 import sys
@@ -57,13 +58,13 @@ STAND_IN = textwrap.dedent('''
             log.info("evaluate_num \\t{}, the ep_r is \\t{}, env is \\t{}".format(frames // 2, 10.0 * frames,
                                                                               parameters.env_name))
 ''')
-PARAMETERS = textwrap.dedent('''
+PARAMETERS = textwrap.dedent("""
     class Parameters:
         def __init__(self, cla, init=True):
             cla = cla.parse_args()
             self.env_name, self.seed = cla.env, cla.seed
             self.num_frames = 1000000
-''')
+""")
 
 
 @pytest.fixture
@@ -84,14 +85,12 @@ def stand_in_checkout(tmp_path, monkeypatch):
             logging.getLogger().removeHandler(handler)
 
 
-def test_their_test_lines_become_eval_rl_return_at_their_frames_within_the_budget(stand_in_checkout, tmp_path,
-                                                                                 monkeypatch):
+def test_their_test_lines_become_eval_rl_return_at_their_frames_within_the_budget(stand_in_checkout, tmp_path, monkeypatch):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     monkeypatch.setattr(authors_compat, "numpy_major", lambda: 1)
     monkeypatch.chdir(tmp_path)
-    authors_compat.main(["--authors-dir", str(stand_in_checkout), "--total-timesteps", "7", "--", "-env=Hopper-v4",
-                         "-seed=3"])
+    authors_compat.main(["--authors-dir", str(stand_in_checkout), "--total-timesteps", "7", "--", "-env=Hopper-v4", "-seed=3"])
     runs = os.listdir(tmp_path / "runs")
     assert len(runs) == 1 and runs[0].startswith("Hopper-v4__authors__3__")
     events = EventAccumulator(str(tmp_path / "runs" / runs[0]))
@@ -128,8 +127,18 @@ def test_numpy_2_is_refused_in_one_line(stand_in_checkout, capsys):
 
 def test_run_py_variant_authors_needs_its_venv_and_checkout(tmp_path, capsys):
     with pytest.raises(SystemExit):
-        run.main(["--variants", "authors", "--authors-python", sys.executable, "--authors-dir", str(tmp_path),
-                  "--out", str(tmp_path)])
+        run.main(
+            [
+                "--variants",
+                "authors",
+                "--authors-python",
+                sys.executable,
+                "--authors-dir",
+                str(tmp_path),
+                "--out",
+                str(tmp_path),
+            ]
+        )
     assert "needs --authors-python and an --authors-dir that holds run_re2.py" in capsys.readouterr().err
 
 
@@ -140,9 +149,24 @@ def test_run_py_runs_the_authors_job_through_the_compat_layer(stand_in_checkout,
     stale = tmp_path / "grid" / "Hopper-v4" / "authors" / "seed2" / "runs" / "Hopper-v4__authors__2__1"
     stale.mkdir(parents=True)
     (stale / "events.out.tfevents.1").write_text("a partial run of an interrupted job")
-    rc = run.main(["--env-ids", "Hopper-v4", "--seeds", "2", "--variants", "authors", "--total-timesteps", "7",
-                   "--authors-python", sys.executable, "--authors-dir", str(stand_in_checkout),
-                   "--out", str(tmp_path / "grid")])
+    rc = run.main(
+        [
+            "--env-ids",
+            "Hopper-v4",
+            "--seeds",
+            "2",
+            "--variants",
+            "authors",
+            "--total-timesteps",
+            "7",
+            "--authors-python",
+            sys.executable,
+            "--authors-dir",
+            str(stand_in_checkout),
+            "--out",
+            str(tmp_path / "grid"),
+        ]
+    )
     log = open(tmp_path / "grid" / "Hopper-v4" / "authors" / "seed2" / "log.txt").read()
     assert not stale.exists()  # no checkpoint to resume from: the restarted job never sits beside a partial run
     if authors_compat.numpy_major() >= 2:  # this venv: the job fails with the one line, and is not marked done

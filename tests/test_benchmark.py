@@ -1,7 +1,8 @@
 """benchmark/run.py (local pool, local Ray when installed), benchmark/report.py on event files written here, and
 benchmark/count_flops.py."""
-import importlib.util
+
 import dataclasses
+import importlib.util
 import json
 import os
 import subprocess
@@ -17,13 +18,35 @@ import report  # noqa: E402
 import run  # noqa: E402
 import speed  # noqa: E402
 
-TINY = ("--learning-starts 100 --critic-hidden 16 --critic-layers 1 --actor-hidden 16 --pop-size 2 --batch-size 16 "
-        "--eval-freq 100 --eval-episodes 1 --bias-eval-freq 0 --print-freq 0 --buffer-size 1000")
+TINY = (
+    "--learning-starts 100 --critic-hidden 16 --critic-layers 1 --actor-hidden 16 --pop-size 2 --batch-size 16 "
+    "--eval-freq 100 --eval-episodes 1 --bias-eval-freq 0 --print-freq 0 --buffer-size 1000"
+)
 
 
 def grid(out, *more):
-    return run.main(["--env-ids", "Hopper-v4", "--seeds", "1", "--variants", "erltd", "sac", "--total-timesteps",
-                     "300", "--extra", TINY, "--out", str(out), "--workers", "2", "--progress-every", "1", *more])
+    return run.main(
+        [
+            "--env-ids",
+            "Hopper-v4",
+            "--seeds",
+            "1",
+            "--variants",
+            "erltd",
+            "sac",
+            "--total-timesteps",
+            "300",
+            "--extra",
+            TINY,
+            "--out",
+            str(out),
+            "--workers",
+            "2",
+            "--progress-every",
+            "1",
+            *more,
+        ]
+    )
 
 
 def test_local_pool_runs_a_two_job_grid_and_resumes_without_rerunning(tmp_path, capsys):
@@ -38,8 +61,25 @@ def test_local_pool_runs_a_two_job_grid_and_resumes_without_rerunning(tmp_path, 
 
 
 def test_a_failed_job_is_reported_with_its_log_and_the_others_finish(tmp_path, capsys):
-    rc = run.main(["--env-ids", "Hopper-v4", "--seeds", "1", "--variants", "erltd", "broken=--num-q 1",
-                   "--total-timesteps", "300", "--extra", TINY, "--out", str(tmp_path), "--workers", "2"])
+    rc = run.main(
+        [
+            "--env-ids",
+            "Hopper-v4",
+            "--seeds",
+            "1",
+            "--variants",
+            "erltd",
+            "broken=--num-q 1",
+            "--total-timesteps",
+            "300",
+            "--extra",
+            TINY,
+            "--out",
+            str(tmp_path),
+            "--workers",
+            "2",
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 1
     assert f"FAILED (exit 1): {tmp_path / 'Hopper-v4' / 'broken' / 'seed1' / 'log.txt'}" in out
@@ -59,7 +99,7 @@ def untracked_folder():
     folder = os.path.join(ROOT, "untracked-env-for-test")
     os.makedirs(folder, exist_ok=True)
     with open(os.path.join(folder, "big.bin"), "wb") as f:
-        f.truncate(300 * 2 ** 20)  # 300 MiB, sparse: Ray refuses a working_dir package over its limit
+        f.truncate(300 * 2**20)  # 300 MiB, sparse: Ray refuses a working_dir package over its limit
     yield folder
     import shutil
 
@@ -85,17 +125,33 @@ def test_a_ray_rerun_whose_jobs_are_all_done_starts_no_ray(tmp_path, monkeypatch
     done.mkdir(parents=True)
     (done / "done.json").write_text("{}")
     monkeypatch.setitem(sys.modules, "ray", None)  # importing it would fail
-    assert run.main(["--env-ids", "Hopper-v4", "--seeds", "1", "--variants", "erltd", "--out", str(tmp_path),
-                     "--ray"]) == 0
+    assert run.main(["--env-ids", "Hopper-v4", "--seeds", "1", "--variants", "erltd", "--out", str(tmp_path), "--ray"]) == 0
     assert "0 jobs to run, 1 already done" in capsys.readouterr().out
 
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is optional (benchmark/requirements.txt)")
 def test_local_ray_runs_the_same_grid(tmp_path, untracked_folder):
     # in a subprocess with a time limit, so that a Ray that cannot start fails the test instead of hanging it
-    cmd = [sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--env-ids", "Hopper-v4", "--seeds", "1",
-           "--variants", "erltd", "sac", "--total-timesteps", "300", "--extra", TINY, "--out", str(tmp_path),
-           "--ray", "--progress-every", "5"]
+    cmd = [
+        sys.executable,
+        os.path.join(ROOT, "benchmark", "run.py"),
+        "--env-ids",
+        "Hopper-v4",
+        "--seeds",
+        "1",
+        "--variants",
+        "erltd",
+        "sac",
+        "--total-timesteps",
+        "300",
+        "--extra",
+        TINY,
+        "--out",
+        str(tmp_path),
+        "--ray",
+        "--progress-every",
+        "5",
+    ]
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=480)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "done 2/2" in result.stdout
@@ -129,6 +185,7 @@ def test_report_tables_curves_and_skips(tmp_path, capsys):
     os.makedirs(runs / "Hopper-v4__D__1__5")  # a run that died before writing events
     os.makedirs(runs / "job"), open(runs / "job" / "log.txt", "w").close()
     from torch.utils.tensorboard import SummaryWriter
+
     w = SummaryWriter(str(runs / "Hopper-v4__C__1__9"))  # events, but no eval/return
     w.add_scalar("charts/SPS", 1.0, 0)
     w.close()
@@ -152,8 +209,14 @@ def test_report_tables_curves_and_skips(tmp_path, capsys):
 
 
 def write_provenance(folder, **fields):
-    record = {"commit": "c1", "script": "erltd_drq_pixels.py", "script_sha256": "a" * 64, "packages_sha256": "p" * 64,
-              "resumed_at_frame": None, **fields}
+    record = {
+        "commit": "c1",
+        "script": "erltd_drq_pixels.py",
+        "script_sha256": "a" * 64,
+        "packages_sha256": "p" * 64,
+        "resumed_at_frame": None,
+        **fields,
+    }
     with open(os.path.join(folder, "provenance.json"), "w") as f:
         json.dump([record], f)
 
@@ -167,18 +230,23 @@ def test_report_warns_once_per_kind_when_a_tables_runs_mix_provenance(tmp_path, 
         write_provenance(runs / f"cartpole-swingup__sac__{seed}__123", commit=f"c{seed}")
     assert report.main([str(runs), "--frames", "1000", "--reps", "10"]) == 0
     lines = [l for l in capsys.readouterr().out.splitlines() if l.startswith("mixed provenance")]
-    assert lines == ["mixed provenance: no provenance.json for cartpole-swingup erltd seed 1, cartpole-swingup erltd "
-                     "seed 2, cartpole-swingup erltd seed 3"]  # and none for the commits: the script is the same
+    assert lines == [
+        "mixed provenance: no provenance.json for cartpole-swingup erltd seed 1, cartpole-swingup erltd "
+        "seed 2, cartpole-swingup erltd seed 3"
+    ]  # and none for the commits: the script is the same
     for seed in (1, 2, 3):
-        write_provenance(runs / f"cartpole-swingup__erltd__{seed}__123",
-                         **({"script_sha256": "b" * 64, "packages_sha256": "q" * 64} if seed == 3 else {}))
+        write_provenance(
+            runs / f"cartpole-swingup__erltd__{seed}__123",
+            **({"script_sha256": "b" * 64, "packages_sha256": "q" * 64} if seed == 3 else {}),
+        )
     # a reference job: its record two levels up (<job>/runs/<run>), its code's commit and changes as the algorithm
     job = tmp_path / "job"
     write_run(job / "runs", "cartpole-swingup", "drq-authors", 1, [(0, 1.0), (1000, 2.0)])
     write_run(tmp_path / "job2" / "runs", "cartpole-swingup", "drq-authors", 2, [(0, 1.0), (1000, 2.0)])
     for folder, diff in ((job, None), (tmp_path / "job2", "d" * 64)):
-        write_provenance(folder, script=None, script_sha256=None, code_dir="/src/drq", code_commit="dd040f1",
-                         code_diff_sha256=diff)
+        write_provenance(
+            folder, script=None, script_sha256=None, code_dir="/src/drq", code_commit="dd040f1", code_diff_sha256=diff
+        )
     assert report.main([str(tmp_path), "--frames", "1000", "--reps", "10"]) == 0
     lines = [l for l in capsys.readouterr().out.splitlines() if l.startswith("mixed provenance")]
     assert lines == [
@@ -189,7 +257,8 @@ def test_report_warns_once_per_kind_when_a_tables_runs_mix_provenance(tmp_path, 
         "cartpole-swingup sac seed 3; bbbbbbbbbbbb: cartpole-swingup erltd seed 3",
         "mixed provenance: erltd_drq_pixels.py runs mix installed packages (pip freeze): pppppppppppp: "
         "cartpole-swingup erltd seed 1, cartpole-swingup erltd seed 2, cartpole-swingup sac seed 1, cartpole-swingup "
-        "sac seed 2, cartpole-swingup sac seed 3; qqqqqqqqqqqq: cartpole-swingup erltd seed 3"]
+        "sac seed 2, cartpole-swingup sac seed 3; qqqqqqqqqqqq: cartpole-swingup erltd seed 3",
+    ]
     assert "\n".join(lines) in (tmp_path / "table.md").read_text()
 
 
@@ -200,9 +269,11 @@ def test_report_names_the_runs_of_one_variant_that_ran_on_other_processors(tmp_p
         write_provenance(runs / f"cartpole-swingup__sac__{seed}__123", cpu=cpu)
     assert report.main([str(runs), "--frames", "1000", "--reps", "10"]) == 0
     lines = [l for l in capsys.readouterr().out.splitlines() if l.startswith("mixed provenance")]
-    assert lines == ["mixed provenance: erltd_drq_pixels.py runs mix processors (CPU or GPU model: frames/s are not "
-                     "comparable, numbers may differ in rounding): AMD EPYC: cartpole-swingup sac seed 2; Intel(R) "
-                     "Xeon(R) Processor: cartpole-swingup sac seed 1, cartpole-swingup sac seed 3"]
+    assert lines == [
+        "mixed provenance: erltd_drq_pixels.py runs mix processors (CPU or GPU model: frames/s are not "
+        "comparable, numbers may differ in rounding): AMD EPYC: cartpole-swingup sac seed 2; Intel(R) "
+        "Xeon(R) Processor: cartpole-swingup sac seed 1, cartpole-swingup sac seed 3"
+    ]
 
 
 def test_published_references_are_drawn_and_tabulated_inside_their_frames_only(tmp_path, capsys):
@@ -211,10 +282,12 @@ def test_published_references_are_drawn_and_tabulated_inside_their_frames_only(t
         write_run(runs, "cartpole-swingup", "sac", seed, [(0, 10.0), (1000, 20.0 * seed), (2000, 30.0)])
     write_run(runs, "Hopper-v4", "sac", 1, [(0, 1.0), (2000, 2.0)])
     published = tmp_path / "published.csv"
-    published.write_text("env,label,frames,mean,std,seeds,source\n"
-                         "cartpole-swingup,DrQ data,0,0,2,10,their data csv\n"
-                         "cartpole-swingup,DrQ data,1600,160,18,10,their data csv\n"
-                         "cartpole-swingup,paper,2000,789,13,10,paper Table 1\n")
+    published.write_text(
+        "env,label,frames,mean,std,seeds,source\n"
+        "cartpole-swingup,DrQ data,0,0,2,10,their data csv\n"
+        "cartpole-swingup,DrQ data,1600,160,18,10,their data csv\n"
+        "cartpole-swingup,paper,2000,789,13,10,paper Table 1\n"
+    )
     assert report.main([str(runs), "--frames", "800", "2000", "--published", str(published), "--reps", "10"]) == 0
     table = open(runs / "table.md").read()
     assert "| cartpole-swingup | DrQ data | 10 | 80.0 ± 10.0 | — |" in table  # halfway; past its last frame: none
@@ -238,7 +311,8 @@ def test_drq_published_keeps_the_frames_all_their_seeds_reached_and_the_papers_e
         "step,episode,episode_reward,env,seed,agent\n0,0,10,cartpole_swingup,1,DrQ\n0,0,20,cartpole_swingup,2,DrQ\n"
         "16000,16,100,cartpole_swingup,1,DrQ\n16000,16,300,cartpole_swingup,2,DrQ\n"
         "32000,32,400,cartpole_swingup,1,DrQ\n"  # seed 2 never reached 32000: the point is left out
-        "16000,16,999,cartpole_swingup,1,CURL\n16000,16,999,walker_walk,1,DrQ\n")
+        "16000,16,999,cartpole_swingup,1,CURL\n16000,16,999,walker_walk,1,DrQ\n"
+    )
     out = tmp_path / "published.csv"
     assert drq_published.main(["--drq-dir", str(tmp_path / "drq"), "--out", str(out)]) == 0
     tables = report.read_published([str(out)])
@@ -255,8 +329,7 @@ def test_report_restores_an_evaluation_that_a_resume_purged_from_the_jobs_done_j
     for seed, points in ((1, [(0, 10.0), (1000, 30.0), (2000, 50.0)]), (2, [(0, 10.0), (2000, 50.0)])):
         job = tmp_path / "cartpole-swingup" / "sac" / f"seed{seed}"
         write_run(job / "runs", "cartpole-swingup", "sac", seed, points)
-        history = [{"frames": 0, "return": 10.0}, {"frames": 1000, "return": 20.0 * seed}, {"frames": 2000,
-                                                                                             "return": 50.0}]
+        history = [{"frames": 0, "return": 10.0}, {"frames": 1000, "return": 20.0 * seed}, {"frames": 2000, "return": 50.0}]
         (job / "done.json").write_text(json.dumps({"eval_history": history}))
     assert report.main([str(tmp_path), "--frames", "1000", "--reps", "10", "--learning-from", "0"]) == 0
     table = open(tmp_path / "table.md").read()
@@ -317,8 +390,10 @@ def test_report_learning_phase_rate_from_the_points_event_times(tmp_path):
             writer.add_scalar("eval/return", 1.0, step, walltime=1000.0 + wall)
         writer.add_scalar("charts/SPS", 1.0, 3000)
         writer.close()
-    assert report.main([str(tmp_path / "runs"), "--frames", "2000", "--learning-from", "1000",
-                        "--out", str(tmp_path / "out")]) == 0
+    assert (
+        report.main([str(tmp_path / "runs"), "--frames", "2000", "--learning-from", "1000", "--out", str(tmp_path / "out")])
+        == 0
+    )
     assert "| Hopper-v4 | A | 1.0 ± 0.0 | 15.0 ± 5.0 |" in open(tmp_path / "out" / "table.md").read()
 
 
@@ -327,19 +402,37 @@ def test_report_per_seed_table_reads_each_seed(tmp_path):
     --learning-from, its own learning-phase rate), seeds in order, below the mean +/- std tables."""
     from torch.utils.tensorboard import SummaryWriter
 
-    for seed, (values, walls, sps) in {2: ((0, 10, 30, 50), (0, 10, 60, 110), 7.0),
-                                       1: ((0, 20, 40, 60), (0, 10, 110, 210), 3.0)}.items():
+    for seed, (values, walls, sps) in {
+        2: ((0, 10, 30, 50), (0, 10, 60, 110), 7.0),
+        1: ((0, 20, 40, 60), (0, 10, 110, 210), 3.0),
+    }.items():
         writer = SummaryWriter(str(tmp_path / "runs" / f"Hopper-v4__A__{seed}__123"))
         for step, value, wall in zip((0, 1000, 2000, 3000), values, walls):
             writer.add_scalar("eval/return", value, step, walltime=1000.0 + wall)
         writer.add_scalar("charts/SPS", sps, 3000)
         writer.close()
-    assert report.main([str(tmp_path / "runs"), "--frames", "1500", "3000", "--learning-from", "1000", "--per-seed",
-                        "--out", str(tmp_path / "out")]) == 0
+    assert (
+        report.main(
+            [
+                str(tmp_path / "runs"),
+                "--frames",
+                "1500",
+                "3000",
+                "--learning-from",
+                "1000",
+                "--per-seed",
+                "--out",
+                str(tmp_path / "out"),
+            ]
+        )
+        == 0
+    )
     table = open(tmp_path / "out" / "table.md").read()
     rows = [line for line in table.splitlines() if line.startswith("| Hopper-v4 | A | ")]
-    assert rows[-2:] == ["| Hopper-v4 | A | 1 | 30.0 | 60.0 | 3.0 | 10.0 |",  # (20 + 40) / 2 at 1500; 2000 / 200 s
-                         "| Hopper-v4 | A | 2 | 20.0 | 50.0 | 7.0 | 20.0 |"]  # 2000 frames in 100 s
+    assert rows[-2:] == [
+        "| Hopper-v4 | A | 1 | 30.0 | 60.0 | 3.0 | 10.0 |",  # (20 + 40) / 2 at 1500; 2000 / 200 s
+        "| Hopper-v4 | A | 2 | 20.0 | 50.0 | 7.0 | 20.0 |",
+    ]  # 2000 frames in 100 s
     assert table.index("Each seed's `eval/return`") > table.index("frames/s (mean")
 
 
@@ -360,8 +453,9 @@ def tracked_files(folder, copy):
     import shutil
 
     try:
-        names = subprocess.run(["git", "-C", folder, "ls-files", "-z", "."], capture_output=True, text=True,
-                               check=True).stdout.split("\0")
+        names = subprocess.run(
+            ["git", "-C", folder, "ls-files", "-z", "."], capture_output=True, text=True, check=True
+        ).stdout.split("\0")
     except (OSError, subprocess.CalledProcessError):
         return folder
     for name in filter(None, names):
@@ -370,28 +464,47 @@ def tracked_files(folder, copy):
     return str(copy) if any(names) else folder
 
 
-@pytest.mark.parametrize("folder, table, flags", [
-    ("cartpole-pixels-20k", "table.md", "--frames 10000 15000 20000"),
-    ("hopper-30k", "table.md", "--frames 10000 20000 30000"),
-    ("halfcheetah-lag-50k", "table.md", "--frames 10000 20000 30000 50000"),
-    ("sac-parity-50k", "eval_return/table.md", "--frames 10000 20000 30000 50000 --tag eval/return"),
-    ("authors-50k", "table.md", "--frames 10000 20000 30000 40000 50000 --tag eval/rl_return --reference authors"),
-    ("sac-settings-50k", "table.md",  # beside sac-parity-50k's three sac-cleanrl seeds, the variants' common start
-     "results/sac-parity-50k/HalfCheetah-v4/sac-cleanrl --frames 10000 20000 30000 50000 --reference sac-cleanrl "
-     "--reps 20"),
-    ("mujoco-100k", "table.md", "--frames 25000 50000 100000 --reps 20"),  # reps: aggregate.md is not compared
-    ("mujoco-100k", "last-20k/rl_return/table.md",
-     "--frames 50000 100000 --window 20000 --tag eval/rl_return --reps 20"),
-    ("pixels-100k", "table.md", "--frames 20000 40000 60000 80000 100000 --reference drq-authors --published "
-     "results/pixels-100k/published.csv --per-seed --learning-from 10000 --reps 20"),
-    # the tables that benchmark/results/CLAIMS.md cites besides those above
-    *[(f"mujoco-100k/{env}", f"../paper-steps/{env}/table.md", "--frames 20000 40000 --per-seed --reps 20")
-      for env in ("Hopper-v4", "HalfCheetah-v4", "Ant-v4")],
-    ("mujoco-100k/Hopper-v4", "../hopper-ablations/normalized_bias/table.md",
-     "--frames 30000 50000 100000 --tag q/normalized_bias --reference erltd --per-seed --digits 3 --reps 20"),
-    ("pixels-100k", "every-evaluation/table.md", "--frames 10000 20000 30000 40000 50000 60000 70000 80000 90000 "
-     "100000 --reference drq-authors --published results/pixels-100k/published.csv --per-seed --learning-from 10000 "
-     "--reps 20")])
+@pytest.mark.parametrize(
+    "folder, table, flags",
+    [
+        ("cartpole-pixels-20k", "table.md", "--frames 10000 15000 20000"),
+        ("hopper-30k", "table.md", "--frames 10000 20000 30000"),
+        ("halfcheetah-lag-50k", "table.md", "--frames 10000 20000 30000 50000"),
+        ("sac-parity-50k", "eval_return/table.md", "--frames 10000 20000 30000 50000 --tag eval/return"),
+        ("authors-50k", "table.md", "--frames 10000 20000 30000 40000 50000 --tag eval/rl_return --reference authors"),
+        (
+            "sac-settings-50k",
+            "table.md",  # beside sac-parity-50k's three sac-cleanrl seeds, the variants' common start
+            "results/sac-parity-50k/HalfCheetah-v4/sac-cleanrl --frames 10000 20000 30000 50000 --reference sac-cleanrl "
+            "--reps 20",
+        ),
+        ("mujoco-100k", "table.md", "--frames 25000 50000 100000 --reps 20"),  # reps: aggregate.md is not compared
+        ("mujoco-100k", "last-20k/rl_return/table.md", "--frames 50000 100000 --window 20000 --tag eval/rl_return --reps 20"),
+        (
+            "pixels-100k",
+            "table.md",
+            "--frames 20000 40000 60000 80000 100000 --reference drq-authors --published "
+            "results/pixels-100k/published.csv --per-seed --learning-from 10000 --reps 20",
+        ),
+        # the tables that benchmark/results/CLAIMS.md cites besides those above
+        *[
+            (f"mujoco-100k/{env}", f"../paper-steps/{env}/table.md", "--frames 20000 40000 --per-seed --reps 20")
+            for env in ("Hopper-v4", "HalfCheetah-v4", "Ant-v4")
+        ],
+        (
+            "mujoco-100k/Hopper-v4",
+            "../hopper-ablations/normalized_bias/table.md",
+            "--frames 30000 50000 100000 --tag q/normalized_bias --reference erltd --per-seed --digits 3 --reps 20",
+        ),
+        (
+            "pixels-100k",
+            "every-evaluation/table.md",
+            "--frames 10000 20000 30000 40000 50000 60000 70000 80000 90000 "
+            "100000 --reference drq-authors --published results/pixels-100k/published.csv --per-seed --learning-from 10000 "
+            "--reps 20",
+        ),
+    ],
+)
 def test_report_regenerates_a_committed_table_from_what_is_committed(tmp_path, folder, table, flags):
     """The commands of benchmark/results/README.md, from what git holds: event files where they were committed, else
     each job's done.json evaluation history."""
@@ -432,8 +545,13 @@ def test_aggregate_statistics_on_known_values(tmp_path):
 def test_aggregate_over_envs_counts_only_the_envs_a_variant_was_run_on(tmp_path):
     """An ablation run on one env of two is aggregated over that env alone, and says so (table and plot label)."""
     pytest.importorskip("rliable")
-    for env, variant, value in [("EnvA-v0", "sac", 1.0), ("EnvB-v0", "sac", 1.0), ("EnvA-v0", "erltd", 2.0),
-                                ("EnvB-v0", "erltd", 2.0), ("EnvA-v0", "mean", 3.0)]:
+    for env, variant, value in [
+        ("EnvA-v0", "sac", 1.0),
+        ("EnvB-v0", "sac", 1.0),
+        ("EnvA-v0", "erltd", 2.0),
+        ("EnvB-v0", "erltd", 2.0),
+        ("EnvA-v0", "mean", 3.0),
+    ]:
         for seed in range(3):
             write_events(str(tmp_path), f"{env}__{variant}__{seed}__0", [(0, 0.0), (1000, value)])
     groups, _ = report.collect([str(tmp_path)], "eval/return", [1000])
@@ -445,14 +563,20 @@ def test_aggregate_over_envs_counts_only_the_envs_a_variant_was_run_on(tmp_path)
 
 def test_count_flops_counts_a_scripts_matrix_products_forward_and_backward(tmp_path):
     script = tmp_path / "two_products.py"
-    script.write_text("import sys, torch\n"
-                      "x = torch.randn(8, 16, requires_grad=True)\n"
-                      "w = torch.randn(16, 4)\n"
-                      "(x @ w).sum().backward()  # forward 2*8*16*4, backward to x only: the same again\n"
-                      "torch.bmm(torch.randn(3, 5, 6), torch.randn(3, 6, 7))  # 2*3*5*6*7\n"
-                      "print('args', sys.argv[1:])\n")
-    out = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "count_flops.py"), str(script), "--x", "1"],
-                         capture_output=True, text=True, check=True).stdout
+    script.write_text(
+        "import sys, torch\n"
+        "x = torch.randn(8, 16, requires_grad=True)\n"
+        "w = torch.randn(16, 4)\n"
+        "(x @ w).sum().backward()  # forward 2*8*16*4, backward to x only: the same again\n"
+        "torch.bmm(torch.randn(3, 5, 6), torch.randn(3, 6, 7))  # 2*3*5*6*7\n"
+        "print('args', sys.argv[1:])\n"
+    )
+    out = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "benchmark", "count_flops.py"), str(script), "--x", "1"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     assert "args ['--x', '1']" in out
     counts = speed.counts_of(out)
     assert counts["flops"] == 2 * (2 * 8 * 16 * 4) + 2 * 3 * 5 * 6 * 7 and counts["ops"] >= 6
@@ -461,11 +585,13 @@ def test_count_flops_counts_a_scripts_matrix_products_forward_and_backward(tmp_p
 @pytest.mark.parametrize("flags", [["--against", "."], ["--with-compile", "--against", "no/such/checkout"]])
 def test_speed_against_needs_compile_and_a_checkout(flags):
     """--against DIR times (d) of another checkout: without --with-compile, or where DIR holds no script, one line."""
-    result = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "speed.py"), *flags],
-                            capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "benchmark", "speed.py"), *flags], capture_output=True, text=True
+    )
     assert result.returncode == 2 and result.stdout == ""
-    assert result.stderr.strip().endswith("error: --against DIR goes with --with-compile, and DIR must be a checkout "
-                                          "holding erltd_continuous.py")
+    assert result.stderr.strip().endswith(
+        "error: --against DIR goes with --with-compile, and DIR must be a checkout holding erltd_continuous.py"
+    )
 
 
 def test_speed_against_pairs_the_two_checkouts_round_by_round(tmp_path, monkeypatch):
@@ -475,13 +601,18 @@ def test_speed_against_pairs_the_two_checkouts_round_by_round(tmp_path, monkeypa
     other.mkdir()
     (other / "erltd_continuous.py").write_text("")
     calls, rates = [], iter([30.0, 40.0, 36.0, 40.0])
+
     def fake_run_ours(flags, *_, checkout=speed.ROOT, **__):
         calls.append((checkout, "--compile" in flags))
         return next(rates)
+
     monkeypatch.setattr(speed, "run_ours", fake_run_ours)
     out = tmp_path / "speed.md"
-    monkeypatch.setattr(sys, "argv", ["speed.py", "--with-compile", "--against", str(other), "--only", "d", "d0",
-                                      "--rounds", "2", "--out", str(out)])
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        ["speed.py", "--with-compile", "--against", str(other), "--only", "d", "d0", "--rounds", "2", "--out", str(out)],
+    )
     speed.main()
     assert calls == [(speed.ROOT, True), (str(other), True)] * 2
     table = out.read_text()
@@ -494,8 +625,10 @@ def test_every_named_variant_is_a_valid_command_line_of_its_scripts():
     variant must parse (tyro, as the script's own `__main__`) and pass validate_args for the state script, and for the
     pixel script where all its flags exist there."""
     import tyro
+
     import erltd_continuous
     import erltd_drq_pixels
+
     pixel_flags = {"--" + f.name.replace("_", "-") for f in dataclasses.fields(erltd_drq_pixels.Args)}
     checked_pixels = 0  # the pixel script lacks the state-only flags (--noise-per, ...): not every variant runs there
     for flags in run.VARIANTS.values():
@@ -511,8 +644,9 @@ def test_drq_codes_learning_rate_is_its_learning_episodes_frames_over_their_dura
     """DrQ's train.csv has one row per episode end past the random phase, with that episode's duration: frames/s is
     the learning episodes' frames (from the random phase's end) over the sum of their durations."""
     train_csv = tmp_path / "train.csv"
-    train_csv.write_text("actor_loss,duration,episode,step\n-1.0,100.0,9.0,9000\n-2.0,150.0,10.0,10000\n"
-                         "-3.0,250.0,11.0,11000\n")
+    train_csv.write_text(
+        "actor_loss,duration,episode,step\n-1.0,100.0,9.0,9000\n-2.0,150.0,10.0,10000\n-3.0,250.0,11.0,11000\n"
+    )
     assert speed.learning_frames_per_second(str(train_csv), 8000) == pytest.approx(3000 / 500)
     train_csv.write_text("duration,episode,step\n")
     with pytest.raises(RuntimeError, match="no learning episode"):
@@ -525,17 +659,24 @@ def test_drq_codes_speed_run_gets_the_action_repeat_our_pixel_script_uses():
     assert speed.action_repeat_of("hopper-stand") == 1
 
 
-@pytest.mark.parametrize("flags", [["--drq-dir", "."], ["--pixels", "--drq-python", sys.executable, "--drq-dir", "."],
-                                   ["--pixels", "--pixel-window", "1500", "--drq-python", sys.executable,
-                                    "--drq-dir", "DRQ"]])
+@pytest.mark.parametrize(
+    "flags",
+    [
+        ["--drq-dir", "."],
+        ["--pixels", "--drq-python", sys.executable, "--drq-dir", "."],
+        ["--pixels", "--pixel-window", "1500", "--drq-python", sys.executable, "--drq-dir", "DRQ"],
+    ],
+)
 def test_speed_drq_reference_needs_its_python_a_checkout_and_whole_episodes(flags, tmp_path):
     (tmp_path / "train.py").write_text("")
     flags = [str(tmp_path) if f == "DRQ" else f for f in flags]
-    result = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "speed.py"), *flags],
-                            capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "benchmark", "speed.py"), *flags], capture_output=True, text=True
+    )
     assert result.returncode == 2 and result.stdout == ""
-    assert "error: --drq-python and --drq-dir go together, with --pixels and a --pixel-window of whole episodes" \
-        in result.stderr
+    assert (
+        "error: --drq-python and --drq-dir go together, with --pixels and a --pixel-window of whole episodes" in result.stderr
+    )
 
 
 def test_speed_pixels_pairs_our_drq_mode_with_drqs_code_round_by_round(tmp_path, monkeypatch):
@@ -543,19 +684,40 @@ def test_speed_pixels_pairs_our_drq_mode_with_drqs_code_round_by_round(tmp_path,
     interleaved, and their ratio per round and its median (the timed runs stood in for)."""
     (tmp_path / "train.py").write_text("")
     calls, rates = [], iter([6.0, 8.0, 9.0, 9.0])
+
     def fake_run_pixels(flags, env_id, batch_size, window, seed, threads=1, flops=False, fast_render=True):
         calls.append(("ours", tuple(flags), fast_render, window))
         return next(rates)
+
     def fake_run_drq(python, drq_dir, env_id, batch_size, window, seed, threads=1):
         calls.append(("theirs", drq_dir, batch_size, window))
         return next(rates)
+
     monkeypatch.setattr(speed, "run_pixels", fake_run_pixels)
     monkeypatch.setattr(speed, "run_drq", fake_run_drq)
     monkeypatch.setattr(speed, "render_ms", lambda env_id, fast: 1.0)
     out = tmp_path / "speed.md"
-    monkeypatch.setattr(sys, "argv", ["speed.py", "--pixels", "--drq-python", sys.executable, "--drq-dir",
-                                      str(tmp_path), "--pixel-window", "2000", "--only", "p3", "r", "--rounds", "2",
-                                      "--out", str(out)])
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        [
+            "speed.py",
+            "--pixels",
+            "--drq-python",
+            sys.executable,
+            "--drq-dir",
+            str(tmp_path),
+            "--pixel-window",
+            "2000",
+            "--only",
+            "p3",
+            "r",
+            "--rounds",
+            "2",
+            "--out",
+            str(out),
+        ],
+    )
     speed.main()
     drq_mode = ("--pop-size", "0", "--num-q", "2", "--backup", "min")
     assert calls == [("ours", drq_mode, False, 2000), ("theirs", str(tmp_path), 32, 2000)] * 2

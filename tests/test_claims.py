@@ -1,5 +1,6 @@
 """benchmark/results/CLAIMS.md, the paper's claims against our grids: every number it cites is in a committed file
 that its row names, and every verdict is one of the reading rule's five."""
+
 import os
 import re
 import subprocess
@@ -31,8 +32,9 @@ def cited_numbers(cell):
 
 
 def committed(path):
-    listed = subprocess.run(["git", "-C", ROOT, "ls-files", "--error-unmatch", os.path.relpath(path, ROOT)],
-                            capture_output=True)
+    listed = subprocess.run(
+        ["git", "-C", ROOT, "ls-files", "--error-unmatch", os.path.relpath(path, ROOT)], capture_output=True
+    )
     return listed.returncode == 0
 
 
@@ -41,9 +43,23 @@ ROWS = claim_rows(open(os.path.join(RESULTS, "CLAIMS.md")).read())
 
 def test_the_table_has_every_papers_claim_listed_in_the_issue():
     claims = " ".join(row[1] for row in ROWS)
-    for words in ("Ant-v2", "Hopper-v2", "Humanoid-v2", "HalfCheetah-v2", "nearly doubled", "Fig. 7(a)",
-                  "Fig. 7(b)", "Fig. 7(c)", "Fig. 8", "Fig. 9", "789 ± 13", "759 ± 92", "Table 1's other rows",
-                  "853.74", "5.3 times"):
+    for words in (
+        "Ant-v2",
+        "Hopper-v2",
+        "Humanoid-v2",
+        "HalfCheetah-v2",
+        "nearly doubled",
+        "Fig. 7(a)",
+        "Fig. 7(b)",
+        "Fig. 7(c)",
+        "Fig. 8",
+        "Fig. 9",
+        "789 ± 13",
+        "759 ± 92",
+        "Table 1's other rows",
+        "853.74",
+        "5.3 times",
+    ):
         assert words in claims, words
     assert [int(row[0]) for row in ROWS] == list(range(1, len(ROWS) + 1))
 
@@ -65,14 +81,19 @@ def test_every_cited_number_is_in_a_committed_file_that_its_row_names(row):
 
 def test_the_check_reads_pairs_whole_and_fails_on_a_number_that_is_not_in_the_file():
     assert cited_numbers("ERL-TD 962.3 ± 24.8 against -0.175 and 1.188 [1.161, 1.231], at 20k, 3 seeds") == [
-        "962.3 ± 24.8", "-0.175", "1.188", "1.161", "1.231"]
+        "962.3 ± 24.8",
+        "-0.175",
+        "1.188",
+        "1.161",
+        "1.231",
+    ]
     table = open(os.path.join(RESULTS, "mujoco-100k", "paper-steps", "Ant-v4", "table.md")).read()
     assert "962.3 ± 24.8" in table and "962.3 ± 24.9" not in table  # a mistyped std is not found
 
 
 def test_the_readmes_count_of_verdicts_is_the_tables():
     readme = open(os.path.join(ROOT, "README.md")).read()
-    line = " ".join(readme[readme.index("The paper's claims, one row each"):][:700].split())
+    line = " ".join(readme[readme.index("The paper's claims, one row each") :][:700].split())
     counted = {verdict: sum(row[3].strip("*") == verdict for row in ROWS) for verdict in VERDICTS}
     assert f"of {len(ROWS)} quantitative claims" in line
     for verdict, n in counted.items():

@@ -3,6 +3,7 @@ benchmark/run.py. The layer's environment is checked against dm_control stepped 
 script's; the driver (budget, seed, evaluations at frames, checkpoint and exact resume) runs on a stand-in checkout
 that calls the same modules and has the same Workspace shape as their train.py; a tiny real run of their code
 runs where a checkout and its venv are given (ERLTD_DRQ_DIR, ERLTD_DRQ_PYTHON)."""
+
 import glob
 import os
 import signal
@@ -26,11 +27,13 @@ pytest.importorskip("omegaconf")  # the layer reads their config.yaml with Omega
 def test_dmc2gym_repeats_the_action_sums_the_rewards_and_renders_after_the_repeat():
     from dm_control import suite
 
-    env = drq_compat.dmc2gym_make("cartpole", "swingup", seed=3, visualize_reward=False, from_pixels=True,
-                                  height=84, width=84, frame_skip=8, camera_id=0)
+    env = drq_compat.dmc2gym_make(
+        "cartpole", "swingup", seed=3, visualize_reward=False, from_pixels=True, height=84, width=84, frame_skip=8, camera_id=0
+    )
     direct = suite.load("cartpole", "swingup", task_kwargs={"random": 3})
-    np.testing.assert_array_equal(env.reset(), direct.reset() and direct.physics.render(84, 84, camera_id=0)
-                                  .transpose(2, 0, 1))
+    np.testing.assert_array_equal(
+        env.reset(), direct.reset() and direct.physics.render(84, 84, camera_id=0).transpose(2, 0, 1)
+    )
     assert env._max_episode_steps == 125 and env.observation_space.shape == (3, 84, 84)
     rng = np.random.default_rng(0)
     for t in range(125):
@@ -45,8 +48,7 @@ def test_dmc2gym_repeats_the_action_sums_the_rewards_and_renders_after_the_repea
 
 
 def test_dmc2gym_maps_actions_to_the_tasks_bounds_and_seeds_its_spaces():
-    env = drq_compat.dmc2gym_make("cartpole", "swingup", seed=5, visualize_reward=False, from_pixels=True,
-                                  frame_skip=2)
+    env = drq_compat.dmc2gym_make("cartpole", "swingup", seed=5, visualize_reward=False, from_pixels=True, frame_skip=2)
     wrapper = env.env
     wrapper._true_action_space.low[:], wrapper._true_action_space.high[:] = -2.0, 6.0
     np.testing.assert_allclose(wrapper._convert_action(np.array([-1.0, 0.0, 1.0], dtype=np.float32)), [-2, 2, 6])
@@ -60,8 +62,9 @@ def test_the_layers_frames_are_our_pixel_scripts_frames():
     import erltd_drq_pixels as pixels
 
     ours = pixels.DMCPixels("cartpole-swingup", seed=2, frame_stack=3, size=84)  # default rendering, as the grid's
-    theirs = drq_compat.dmc2gym_make("cartpole", "swingup", seed=2, visualize_reward=False, from_pixels=True,
-                                     frame_skip=ours.action_repeat)
+    theirs = drq_compat.dmc2gym_make(
+        "cartpole", "swingup", seed=2, visualize_reward=False, from_pixels=True, frame_skip=ours.action_repeat
+    )
     np.testing.assert_array_equal(ours.reset()[0][-3:], theirs.reset())
     for _ in range(5):
         action = np.array([0.7], dtype=np.float32)
@@ -74,12 +77,12 @@ def test_the_layers_frames_are_our_pixel_scripts_frames():
 def test_hydra_0_11_instantiate_calls_the_class_with_its_params(tmp_path):
     from omegaconf import OmegaConf
 
-    (tmp_path / "made.py").write_text("class Thing:\n    def __init__(self, size, inner):\n"
-                                      "        self.size, self.inner = size, inner\n")
+    (tmp_path / "made.py").write_text(
+        "class Thing:\n    def __init__(self, size, inner):\n        self.size, self.inner = size, inner\n"
+    )
     sys.path.insert(0, str(tmp_path))
     try:
-        cfg = OmegaConf.create({"size": 3, "thing": {"class": "made.Thing", "params": {"size": "${size}",
-                                                                                      "inner": {"a": 1}}}})
+        cfg = OmegaConf.create({"size": 3, "thing": {"class": "made.Thing", "params": {"size": "${size}", "inner": {"a": 1}}}})
         made = drq_compat.instantiate(cfg.thing)
         assert made.size == 3 and made.inner.a == 1
     finally:
@@ -88,15 +91,20 @@ def test_hydra_0_11_instantiate_calls_the_class_with_its_params(tmp_path):
 
 
 def test_config_overrides_only_existing_keys_and_resume_keeps_the_checkpoints_config(tmp_path):
-    (tmp_path / "config.yaml").write_text("env: cartpole_swingup\nbatch_size: 128\nlr: 1e-3\nnum_train_steps: 9\n"
-                                          "action_repeat: 4\nhydra:\n  run:\n    dir: ./runs/${now:%H}\n")
+    (tmp_path / "config.yaml").write_text(
+        "env: cartpole_swingup\nbatch_size: 128\nlr: 1e-3\nnum_train_steps: 9\n"
+        "action_repeat: 4\nhydra:\n  run:\n    dir: ./runs/${now:%H}\n"
+    )
     cfg = drq_compat.load_config(str(tmp_path), {"batch_size": 32, "num_train_steps": 5}, 40)
     assert cfg.batch_size == 32 and cfg.lr == 1e-3 and "hydra" not in cfg and cfg.num_train_steps == 5
     with pytest.raises(Exception):
         drq_compat.load_config(str(tmp_path), {"no_such_key": 1}, 40)  # struct mode, as hydra's strict=True
-    resumed = drq_compat.load_config(str(tmp_path), {"batch_size": 512, "num_train_steps": 99}, 800,
-                                     saved={"env": "cartpole_swingup", "batch_size": 32, "lr": 1e-3,
-                                            "num_train_steps": 5, "action_repeat": 8})
+    resumed = drq_compat.load_config(
+        str(tmp_path),
+        {"batch_size": 512, "num_train_steps": 99},
+        800,
+        saved={"env": "cartpole_swingup", "batch_size": 32, "lr": 1e-3, "num_train_steps": 5, "action_repeat": 8},
+    )
     assert resumed.batch_size == 32 and resumed.num_train_steps == 100  # only the budget: 800 frames / repeat 8
     with pytest.raises(SystemExit, match="one of this file's own flags"):
         drq_compat.parse_sets(["batch_size=64"])
@@ -290,13 +298,30 @@ def stand_in_checkout(tmp_path):
 
 def compat(checkout, workdir, *flags, background=False, env=None):
     """drq_compat.py in a subprocess (their modules are imported into sys.modules: one process per run)."""
-    cmd = [sys.executable, "-W", "ignore", os.path.join(ROOT, "benchmark", "drq_compat.py"), "--drq-dir",
-           str(checkout), "--env-id", "cartpole-swingup", "--action-repeat", "50", "--eval-freq", "1000",
-           "--eval-episodes", "1", "--batch-size", "8", "--checkpoint-freq", "1000", *flags]
+    cmd = [
+        sys.executable,
+        "-W",
+        "ignore",
+        os.path.join(ROOT, "benchmark", "drq_compat.py"),
+        "--drq-dir",
+        str(checkout),
+        "--env-id",
+        "cartpole-swingup",
+        "--action-repeat",
+        "50",
+        "--eval-freq",
+        "1000",
+        "--eval-episodes",
+        "1",
+        "--batch-size",
+        "8",
+        "--checkpoint-freq",
+        "1000",
+        *flags,
+    ]
     os.makedirs(workdir, exist_ok=True)
     if background:
-        return subprocess.Popen(cmd, cwd=workdir, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                env=env)
+        return subprocess.Popen(cmd, cwd=workdir, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     result = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, timeout=300, env=env)
     assert result.returncode == 0, result.stdout + result.stderr
     return result.stdout
@@ -350,7 +375,12 @@ def test_a_killed_run_resumes_bitwise_and_a_finished_one_extends(stand_in_checko
     for name in ("train.csv", "eval.csv"):  # their logs too, episode counts and the first reward after the restart
         assert their_log(tmp_path / "killed", name) == their_log(tmp_path / "whole", name), name
     assert [row.split(",")[-1] for row in their_log(tmp_path / "killed", "eval.csv")[1:]] == [
-        "0", "1000", "2000", "3000", "4000"]
+        "0",
+        "1000",
+        "2000",
+        "3000",
+        "4000",
+    ]
     compat(stand_in_checkout, tmp_path / "short", "--total-timesteps", "2000")
     extended = compat(stand_in_checkout, tmp_path / "short", "--total-timesteps", "4000", "--resume")
     assert digest(extended) == digest(whole) and eval_returns(tmp_path / "short")[1] == whole_points
@@ -378,8 +408,7 @@ def test_a_failed_resume_can_be_resumed_again_keeping_their_tensorboard_files(tm
 
 
 def test_a_signal_checkpoints_at_the_next_episode_start_and_exits(stand_in_checkout, tmp_path):
-    job = compat(stand_in_checkout, tmp_path, "--total-timesteps", "100000", "--checkpoint-freq", "0",
-                 background=True)
+    job = compat(stand_in_checkout, tmp_path, "--total-timesteps", "100000", "--checkpoint-freq", "0", background=True)
     while not glob.glob(str(tmp_path / "runs" / "*" / "events.*")) and job.poll() is None:
         time.sleep(0.05)  # the TensorBoard run opens just before their run() starts
     time.sleep(1.0)
@@ -390,28 +419,60 @@ def test_a_signal_checkpoints_at_the_next_episode_start_and_exits(stand_in_check
 
 
 def test_bad_input_is_one_line(stand_in_checkout, tmp_path):
-    for flags, message in ((["--drq-dir", str(tmp_path)], "holds no train.py and drq.py"),
-                           (["--drq-dir", str(stand_in_checkout), "--resume"], "does not exist"),
-                           (["--drq-dir", str(stand_in_checkout), "--eval-freq", "12"], "multiple of")):
-        result = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "drq_compat.py"),
-                                 "--total-timesteps", "100", *flags], capture_output=True, text=True, cwd=tmp_path)
+    for flags, message in (
+        (["--drq-dir", str(tmp_path)], "holds no train.py and drq.py"),
+        (["--drq-dir", str(stand_in_checkout), "--resume"], "does not exist"),
+        (["--drq-dir", str(stand_in_checkout), "--eval-freq", "12"], "multiple of"),
+    ):
+        result = subprocess.run(
+            [sys.executable, os.path.join(ROOT, "benchmark", "drq_compat.py"), "--total-timesteps", "100", *flags],
+            capture_output=True,
+            text=True,
+            cwd=tmp_path,
+        )
         assert result.returncode != 0 and "Traceback" not in result.stderr and message in result.stderr
 
 
 def test_run_py_variant_drq_authors_needs_its_venv_and_checkout(tmp_path, capsys):
     with pytest.raises(SystemExit):
-        run.main(["--env-ids", "cartpole-swingup", "--variants", "drq-authors", "--drq-python", sys.executable,
-                  "--drq-dir", str(tmp_path), "--out", str(tmp_path)])
+        run.main(
+            [
+                "--env-ids",
+                "cartpole-swingup",
+                "--variants",
+                "drq-authors",
+                "--drq-python",
+                sys.executable,
+                "--drq-dir",
+                str(tmp_path),
+                "--out",
+                str(tmp_path),
+            ]
+        )
     assert "needs --drq-python and a --drq-dir that holds train.py" in capsys.readouterr().err
 
 
 def test_run_py_runs_resumes_and_records_the_drq_job(stand_in_checkout, tmp_path):
     import json
 
-    grid = ["--env-ids", "cartpole-swingup", "--seeds", "1", "--variants", "drq-authors", "--extra",
-            "--batch-size 8", "--drq-python", sys.executable, "--drq-dir", str(stand_in_checkout),
-            "--drq-extra", "--action-repeat 50 --eval-freq 1000 --eval-episodes 1 --checkpoint-freq 1000",
-            "--out", str(tmp_path / "grid")]
+    grid = [
+        "--env-ids",
+        "cartpole-swingup",
+        "--seeds",
+        "1",
+        "--variants",
+        "drq-authors",
+        "--extra",
+        "--batch-size 8",
+        "--drq-python",
+        sys.executable,
+        "--drq-dir",
+        str(stand_in_checkout),
+        "--drq-extra",
+        "--action-repeat 50 --eval-freq 1000 --eval-episodes 1 --checkpoint-freq 1000",
+        "--out",
+        str(tmp_path / "grid"),
+    ]
     job = tmp_path / "grid" / "cartpole-swingup" / "drq-authors" / "seed1"
     assert run.main(grid + ["--total-timesteps", "2000"]) == 0
     assert (job / "done.json").exists() and (job / "drq_workspace" / "checkpoint.pt").exists()
@@ -431,17 +492,46 @@ def test_run_py_runs_resumes_and_records_the_drq_job(stand_in_checkout, tmp_path
 REAL_DIR, REAL_PYTHON = os.environ.get("ERLTD_DRQ_DIR"), os.environ.get("ERLTD_DRQ_PYTHON")
 
 
-@pytest.mark.skipif(not (REAL_DIR and REAL_PYTHON), reason="their code runs where ERLTD_DRQ_DIR (a checkout of "
-                    "denisyarats/drq) and ERLTD_DRQ_PYTHON (its venv's python) are set")
+@pytest.mark.skipif(
+    not (REAL_DIR and REAL_PYTHON),
+    reason="their code runs where ERLTD_DRQ_DIR (a checkout of "
+    "denisyarats/drq) and ERLTD_DRQ_PYTHON (its venv's python) are set",
+)
 def test_their_real_code_runs_tiny_and_resumes_bitwise(tmp_path):
-    tiny = ["--set", "num_seed_steps=20", "--set", "critic.params.hidden_dim=32", "--set",
-            "actor.params.hidden_dim=32", "--set", "encoder.params.feature_dim=8", "--set",
-            "replay_buffer_capacity=200"]
+    tiny = [
+        "--set",
+        "num_seed_steps=20",
+        "--set",
+        "critic.params.hidden_dim=32",
+        "--set",
+        "actor.params.hidden_dim=32",
+        "--set",
+        "encoder.params.feature_dim=8",
+        "--set",
+        "replay_buffer_capacity=200",
+    ]
 
     def real(workdir, *flags):
-        cmd = [REAL_PYTHON, "-W", "ignore", os.path.join(ROOT, "benchmark", "drq_compat.py"), "--drq-dir", REAL_DIR,
-               "--action-repeat", "50", "--eval-freq", "1000", "--eval-episodes", "1", "--batch-size", "8",
-               "--checkpoint-freq", "1000", *tiny, *flags]
+        cmd = [
+            REAL_PYTHON,
+            "-W",
+            "ignore",
+            os.path.join(ROOT, "benchmark", "drq_compat.py"),
+            "--drq-dir",
+            REAL_DIR,
+            "--action-repeat",
+            "50",
+            "--eval-freq",
+            "1000",
+            "--eval-episodes",
+            "1",
+            "--batch-size",
+            "8",
+            "--checkpoint-freq",
+            "1000",
+            *tiny,
+            *flags,
+        ]
         os.makedirs(workdir, exist_ok=True)
         result = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, timeout=600)
         assert result.returncode == 0, result.stdout + result.stderr
@@ -461,4 +551,4 @@ def without_durations(workdir):
     """Their train.csv less its wall-clock column."""
     table = [row.split(",") for row in their_log(workdir, "train.csv")]
     column = table[0].index("duration")
-    return [row[:column] + row[column + 1:] for row in table]
+    return [row[:column] + row[column + 1 :] for row in table]

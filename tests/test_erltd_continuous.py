@@ -1,5 +1,6 @@
 """The specification of ERL-TD on SAC, as tests: hand-computed expectations for every piece of the algorithm, then
 tiny end-to-end runs of the script."""
+
 import dataclasses
 import glob
 import json
@@ -14,13 +15,17 @@ import numpy as np
 import pytest
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 import erltd_continuous as erl
 import erltd_drq_pixels as pixels
-from conftest import (ROOT, assert_one_line_error, assert_provenance_of_a_resumed_run,
-                      assert_resumed_frames_per_second_are_its_own, assert_scalars_as_uninterrupted,
-                      kill_after_the_first_checkpoint)
+from conftest import (
+    ROOT,
+    assert_one_line_error,
+    assert_provenance_of_a_resumed_run,
+    assert_resumed_frames_per_second_are_its_own,
+    assert_scalars_as_uninterrupted,
+    kill_after_the_first_checkpoint,
+)
 
 # The parts of the method that both scripts implement meet one specification: each script, copied alone, must pass.
 BOTH = pytest.mark.parametrize("script", [erl, pixels], ids=["state", "pixels"])
@@ -37,8 +42,9 @@ def new_actor(script, n, obs_dim, act_dim, hidden):
 def new_buffer(script, capacity, obs_dim, act_dim, history_len):
     """The script's replay buffer; on pixels, observations are one stacked frame of obs_dim channels of 1 x 1."""
     if script is pixels:
-        return pixels.FrameStackReplayBuffer(capacity, (obs_dim, 1, 1), 1, act_dim, history_len, torch.device("cpu"),
-                                             episode_steps=1000)
+        return pixels.FrameStackReplayBuffer(
+            capacity, (obs_dim, 1, 1), 1, act_dim, history_len, torch.device("cpu"), episode_steps=1000
+        )
     return erl.ReplayBuffer(capacity, obs_dim, act_dim, history_len, torch.device("cpu"))
 
 
@@ -50,11 +56,33 @@ def add_rows(script, buffer, obs, next_obs, actions, rewards, terminated):
     return buffer.add(obs, next_obs, actions, rewards, terminated)
 
 
-def run_distill(script, population, students, teacher_is_elite, elite, rl_actor, buffer, optimizer, steps,
-                batch_size, noise_sharing="independent"):
+def run_distill(
+    script,
+    population,
+    students,
+    teacher_is_elite,
+    elite,
+    rl_actor,
+    buffer,
+    optimizer,
+    steps,
+    batch_size,
+    noise_sharing="independent",
+):
     encode = dict(encode=lambda obs: obs.float().flatten(1) / 25.5 - 5) if script is pixels else {}
-    return script.distill(population, students, teacher_is_elite, elite, rl_actor, buffer, optimizer, steps=steps,
-                          batch_size=batch_size, noise_sharing=noise_sharing, **encode)
+    return script.distill(
+        population,
+        students,
+        teacher_is_elite,
+        elite,
+        rl_actor,
+        buffer,
+        optimizer,
+        steps=steps,
+        batch_size=batch_size,
+        noise_sharing=noise_sharing,
+        **encode,
+    )
 
 
 # ---------------------------------------------------------------- truncated-variance backup, eq. (2)-(4)
@@ -78,7 +106,7 @@ def test_truncation_turns_the_penalty_on_above_the_threshold_and_off_below(scrip
     sigma = torch.tensor([2.0, 2.0, 0.5, 0.5])
     history_std = torch.tensor([0.30, 0.27, 0.29, 0.10])
     penalty = script.truncated_variance_penalty(sigma, history_std, threshold=0.28, exponent_hi=0.9, exponent_lo=1.0)
-    assert torch.allclose(penalty, torch.tensor([2.0 ** 0.9, 0.0, 0.5, 0.0]))
+    assert torch.allclose(penalty, torch.tensor([2.0**0.9, 0.0, 0.5, 0.0]))
 
 
 @BOTH
@@ -90,8 +118,14 @@ def test_tv_target_by_hand(script):
     value, penalty = script.BACKUPS["tv"](q_next, sigma, history_std, script.Args(), None)
     expected_penalty = math.sqrt(20 / 3) ** 0.9
     assert penalty[0].item() == pytest.approx(expected_penalty, rel=1e-6) and penalty[1].item() == 0.0
-    y = script.bellman_target(reward=torch.tensor([1.0, 2.0]), terminated=torch.tensor([0.0, 1.0]), gamma=0.99,
-                           value_next=value, next_log_prob=torch.tensor([-1.0, 3.0]), alpha=torch.tensor(0.2))
+    y = script.bellman_target(
+        reward=torch.tensor([1.0, 2.0]),
+        terminated=torch.tensor([0.0, 1.0]),
+        gamma=0.99,
+        value_next=value,
+        next_log_prob=torch.tensor([-1.0, 3.0]),
+        alpha=torch.tensor(0.2),
+    )
     # y = r + gamma (1 - done) (mean - penalty - alpha log pi); the terminal transition keeps only its reward
     assert y[0].item() == pytest.approx(1.0 + 0.99 * (13.0 - expected_penalty + 0.2), rel=1e-6)
     assert y[1].item() == pytest.approx(2.0)
@@ -143,7 +177,8 @@ def test_history_ring_wraps_and_returns_the_std_of_the_last_L_values(script):
     assert history_std.item() == pytest.approx(float(np.std([2.0, 3.0, 7.0], ddof=1)), rel=1e-6)
     # a fresh history is all zeros, so its std starts at sigma / sqrt(L)-ish, not zero
     assert buffer.push_sigma(torch.tensor([0]), torch.tensor([3.0])).item() == pytest.approx(
-        float(np.std([3.0, 0.0, 0.0], ddof=1)), rel=1e-6)
+        float(np.std([3.0, 0.0, 0.0], ddof=1)), rel=1e-6
+    )
 
 
 @BOTH
@@ -166,13 +201,11 @@ def small_learner(script, **sizes):
         args = pixels.Args(**sizes, feature_dim=4)
         buffer = pixels.FrameStackReplayBuffer(20, (3, 16, 16), 1, 2, args.sigma_history_len, cpu, episode_steps=100)
         frames = lambda: rows.integers(0, 256, (10, 3, 16, 16), dtype=np.uint8)
-        buffer.add(frames(), frames(), rows.uniform(-1, 1, (10, 2)), np.ones(10), np.zeros(10), [True] * 10,
-                   list(range(10)))
+        buffer.add(frames(), frames(), rows.uniform(-1, 1, (10, 2)), np.ones(10), np.zeros(10), [True] * 10, list(range(10)))
         return pixels.EnsembleDrQ((3, 16, 16), 2, -np.ones(2), np.ones(2), args, buffer, cpu)
     args = erl.Args(**sizes)
     buffer = erl.ReplayBuffer(20, 3, 2, args.sigma_history_len, cpu)
-    buffer.add(rows.normal(size=(10, 3)), rows.normal(size=(10, 3)), rows.uniform(-1, 1, (10, 2)), np.ones(10),
-               np.zeros(10))
+    buffer.add(rows.normal(size=(10, 3)), rows.normal(size=(10, 3)), rows.uniform(-1, 1, (10, 2)), np.ones(10), np.zeros(10))
     return erl.EnsembleSAC(3, 2, -np.ones(2), np.ones(2), args, buffer, cpu)
 
 
@@ -268,8 +301,9 @@ def test_log_prob_tanh_correction_exact_or_bounded_as_the_authors(correction):
     # (float32: tanh(12) is 1, so the epsilon case is log 1e-7 there, 3e-3 from float64)
     assert log_prob.shape == (1, 4) and torch.allclose(log_prob, torch.full((1, 4), expected), atol=5e-3)
     args = erl.Args(num_q=2, critic_hidden=8, actor_hidden=16, tanh_correction=correction)
-    sac = erl.EnsembleSAC(3, 2, -2 * np.ones(2), 2 * np.ones(2), args, erl.ReplayBuffer(10, 3, 2, 15, "cpu"),
-                          torch.device("cpu"))
+    sac = erl.EnsembleSAC(
+        3, 2, -2 * np.ones(2), 2 * np.ones(2), args, erl.ReplayBuffer(10, 3, 2, 15, "cpu"), torch.device("cpu")
+    )
     for net in (sac.actor, sac.actor_target):  # the flag reaches the actors whose log pi the losses use
         net.load_state_dict(actor.state_dict())
         assert torch.allclose(net.sample(torch.randn(1, 4, 3), torch.zeros(1, 4, 2))[1], log_prob)
@@ -299,7 +333,7 @@ def test_population_forward_is_each_member_alone(script):
     noise = torch.randn(4, 6, 2)
     together = population.sample(obs, noise)[0]
     for m in range(4):
-        alone = population.sample(obs[m:m + 1], noise[m:m + 1], members=[m])[0]
+        alone = population.sample(obs[m : m + 1], noise[m : m + 1], members=[m])[0]
         assert torch.allclose(together[m], alone[0], atol=1e-6)
 
 
@@ -308,8 +342,15 @@ def make_population(script=erl, n=4, obs_dim=3, act_dim=2, hidden=32, seed=0):
     torch.manual_seed(seed)
     population, rl_actor = new_actor(script, n, obs_dim, act_dim, hidden), new_actor(script, 1, obs_dim, act_dim, hidden)
     buffer = new_buffer(script, 500, obs_dim, act_dim, 15)
-    add_rows(script, buffer, np.random.randn(500, obs_dim), np.random.randn(500, obs_dim), np.zeros((500, act_dim)),
-             np.zeros(500), np.zeros(500))
+    add_rows(
+        script,
+        buffer,
+        np.random.randn(500, obs_dim),
+        np.random.randn(500, obs_dim),
+        np.zeros((500, act_dim)),
+        np.zeros(500),
+        np.zeros(500),
+    )
     return population, rl_actor, buffer
 
 
@@ -335,13 +376,22 @@ def test_distillation_lowers_the_student_teacher_distance_and_leaves_the_elite_a
     states, noise_z = torch.randn(1, 256, 3), torch.randn(1, 256, 2)
     noise_z = noise_z if noise == "shared" else torch.zeros_like(noise_z)
     students, teacher_is_elite, elite = [1, 2, 3], np.array([False, True, False]), 0
-    before = [distance(population, 1, rl_actor, 0, states, noise_z),
-              distance(population, 2, population, 0, states, noise_z)]
+    before = [distance(population, 1, rl_actor, 0, states, noise_z), distance(population, 2, population, 0, states, noise_z)]
     elite_before = member_params(population, elite)
-    first, last = run_distill(script, population, students, teacher_is_elite, elite, rl_actor, buffer, optimizer,
-                              steps=60, batch_size=64, noise_sharing=noise)
-    after = [distance(population, 1, rl_actor, 0, states, noise_z),
-             distance(population, 2, population, 0, states, noise_z)]
+    first, last = run_distill(
+        script,
+        population,
+        students,
+        teacher_is_elite,
+        elite,
+        rl_actor,
+        buffer,
+        optimizer,
+        steps=60,
+        batch_size=64,
+        noise_sharing=noise,
+    )
+    after = [distance(population, 1, rl_actor, 0, states, noise_z), distance(population, 2, population, 0, states, noise_z)]
     assert after[0] < 0.5 * before[0] and after[1] < 0.5 * before[1]
     assert (last < first).all()
     assert all(torch.equal(a, b) for a, b in zip(elite_before, member_params(population, elite)))
@@ -370,14 +420,21 @@ def test_per_member_adam_matches_torch_adam_and_resets_per_member(script):
 
 # A population of two 1 x 1 policies; member 1 is the student. Per weight matrix: its weight w, its gradient g, and
 # the standard normal z that the mutation draws for it (the draws come in weight-matrix order).
-KNOWN = {"embed": (0.5, 1.0, 2.0), "fc1": (1.0, 0.5, 1.0), "fc2": (-3.0, -2.0, -0.5), "mean_head": (0.0, 0.0, 3.0),
-         "log_std_head": (2.0, 4.0, -2.0)}
+KNOWN = {
+    "embed": (0.5, 1.0, 2.0),
+    "fc1": (1.0, 0.5, 1.0),
+    "fc2": (-3.0, -2.0, -0.5),
+    "mean_head": (0.0, 0.0, 3.0),
+    "log_std_head": (2.0, 4.0, -2.0),
+}
 # The student's weights after mutate(scale=0.1), worked by hand from the paper's and the authors' formulas:
 # distill: w + sign(g) |0.1 g z|; distill-authors (log-std head only): w + g + |0.1 g z|; gaussian: w + 0.1 |w| z.
-MUTATED = {"distill": {"embed": 0.7, "fc1": 1.05, "fc2": -3.1, "mean_head": 0.0, "log_std_head": 2.8},
-           "distill-authors": {"embed": 0.5, "fc1": 1.0, "fc2": -3.0, "mean_head": 0.0, "log_std_head": 6.8},
-           "gaussian": {"embed": 0.6, "fc1": 1.1, "fc2": -3.15, "mean_head": 0.0, "log_std_head": 1.6},
-           "none": {name: w for name, (w, _, _) in KNOWN.items()}}
+MUTATED = {
+    "distill": {"embed": 0.7, "fc1": 1.05, "fc2": -3.1, "mean_head": 0.0, "log_std_head": 2.8},
+    "distill-authors": {"embed": 0.5, "fc1": 1.0, "fc2": -3.0, "mean_head": 0.0, "log_std_head": 6.8},
+    "gaussian": {"embed": 0.6, "fc1": 1.1, "fc2": -3.15, "mean_head": 0.0, "log_std_head": 1.6},
+    "none": {name: w for name, (w, _, _) in KNOWN.items()},
+}
 
 
 @pytest.mark.parametrize("mutation", list(MUTATED))
@@ -385,8 +442,7 @@ MUTATED = {"distill": {"embed": 0.7, "fc1": 1.05, "fc2": -3.1, "mean_head": 0.0,
 def test_each_mutation_moves_the_student_to_the_hand_computed_weights(script, mutation, monkeypatch):
     torch.manual_seed(0)
     low, high = [-1.0], [1.0]
-    population = pixels.Actor(2, 1, 1, 1, low, high, feature_dim=1) if script is pixels else \
-        erl.Actor(2, 1, 1, 1, low, high)
+    population = pixels.Actor(2, 1, 1, 1, low, high, feature_dim=1) if script is pixels else erl.Actor(2, 1, 1, 1, low, high)
     matrices = {name: getattr(population, name).weight for name in KNOWN if hasattr(population, name)}
     assert list(matrices.values()) == population.weight_matrices()  # every matrix the mutation may touch
     with torch.no_grad():
@@ -395,8 +451,9 @@ def test_each_mutation_moves_the_student_to_the_hand_computed_weights(script, mu
             w.grad = torch.zeros_like(w)
             w.grad[1] = KNOWN[name][1]
     untouched = {name: w[0].detach().clone() for name, w in matrices.items()}
-    touched = {"distill": list(matrices), "gaussian": list(matrices), "distill-authors": ["log_std_head"],
-               "none": []}[mutation]  # the matrices that draw noise, in order
+    touched = {"distill": list(matrices), "gaussian": list(matrices), "distill-authors": ["log_std_head"], "none": []}[
+        mutation
+    ]  # the matrices that draw noise, in order
     draws = [KNOWN[name][2] for name in touched]
     monkeypatch.setattr(torch, "randn_like", lambda t: torch.full_like(t, draws.pop(0)))
     size = script.mutate(population, [1], mutation, 0.1)
@@ -443,8 +500,7 @@ def test_the_elite_survives_a_generation_unchanged(script):
     elite_before = member_params(population, elites[0])
     script.refill_population(population, rl_actor, elites, replaced, optimizer)
     students = survivors + replaced
-    run_distill(script, population, students, np.array([True] * len(students)), elites[0], rl_actor, buffer,
-                optimizer, 3, 16)
+    run_distill(script, population, students, np.array([True] * len(students)), elites[0], rl_actor, buffer, optimizer, 3, 16)
     script.mutate(population, students, "distill", 0.1)
     assert elites == [2]
     assert all(torch.equal(a, b) for a, b in zip(elite_before, member_params(population, 2)))
@@ -470,8 +526,7 @@ def test_play_episodes_steps_envs_side_by_side_and_respects_the_budget():
     envs = [ConstantRewardEnv(terminate_at=3), ConstantRewardEnv(terminate_at=5)]
     seen = []
     policy = lambda obs: np.zeros((len(obs), 2))
-    returns, frames, _ = erl.play_episodes(envs, policy, episodes_per_env=2,
-                                           on_step=lambda ids, *rest: seen.append(list(ids)))
+    returns, frames, _ = erl.play_episodes(envs, policy, episodes_per_env=2, on_step=lambda ids, *rest: seen.append(list(ids)))
     assert returns == [[3.0, 3.0], [5.0, 5.0]] and frames == 16
     assert seen[:3] == [[0, 1]] * 3 and seen[-1] == [1]  # env 0 finishes its two episodes first
     returns, frames, _ = erl.play_episodes(envs, policy, episodes_per_env=2, frame_budget=7)
@@ -499,7 +554,7 @@ def test_q_bias_against_hand_computed_monte_carlo_returns(script):
     assert normalized == pytest.approx(bias / np.mean([1.75, 1.5, 1.0]))
     # truncated after 10 steps: the last ceil(log 0.01 / log 0.5) = 7 states have cut returns and are left out
     bias, _ = q_bias(constant_critic(0.0), ConstantRewardEnv(truncate_at=10), gamma, "cpu")
-    kept = [sum(gamma ** k for k in range(10 - t)) for t in range(3)]
+    kept = [sum(gamma**k for k in range(10 - t)) for t in range(3)]
     assert bias == pytest.approx(-np.mean(kept))
     # too short to keep any state
     assert q_bias(constant_critic(0.0), ConstantRewardEnv(truncate_at=5), gamma, "cpu") is None
@@ -511,21 +566,29 @@ def test_q_bias_against_hand_computed_monte_carlo_returns(script):
     bias, _ = q_bias(constant_critic(5.0), ConstantRewardEnv(truncate_at=4), 0.0, "cpu")
     assert bias == pytest.approx(4.0)
     if script is pixels:  # DMC: the env runs on past the training time limit, and only its first `keep` states count
-        bias, _ = pixels.q_bias(actor, constant_critic(0.0), *encode, ConstantRewardEnv(truncate_at=10), gamma, "cpu",
-                                keep=2)
+        bias, _ = pixels.q_bias(actor, constant_critic(0.0), *encode, ConstantRewardEnv(truncate_at=10), gamma, "cpu", keep=2)
         assert bias == pytest.approx(-np.mean(kept[:2]))
 
 
 # ---------------------------------------------------------------- one generation's wiring (run_generation)
 def generation_setup(pop_size=5, seed=0, **overrides):
     """Real learner, population, buffer and envs, tiny: the envs end after 5, 6, ... steps (distinct returns)."""
-    base = dict(pop_size=pop_size, num_q=3, critic_hidden=16, critic_layers=1, actor_hidden=16, distill_steps=3,
-                distill_batch_size=16, seed=seed)
+    base = dict(
+        pop_size=pop_size,
+        num_q=3,
+        critic_hidden=16,
+        critic_layers=1,
+        actor_hidden=16,
+        distill_steps=3,
+        distill_batch_size=16,
+        seed=seed,
+    )
     args = erl.Args(**{**base, **overrides})
     torch.manual_seed(seed)
     buffer = erl.ReplayBuffer(5000, 3, 2, args.sigma_history_len, torch.device("cpu"))
-    buffer.add(np.random.randn(300, 3), np.random.randn(300, 3), np.random.uniform(-1, 1, (300, 2)), np.ones(300),
-               np.zeros(300))
+    buffer.add(
+        np.random.randn(300, 3), np.random.randn(300, 3), np.random.uniform(-1, 1, (300, 2)), np.ones(300), np.zeros(300)
+    )
     sac = erl.EnsembleSAC(3, 2, -np.ones(2), np.ones(2), args, buffer, torch.device("cpu"))
     population = erl.Actor(pop_size, 3, 2, 16, [-1, -1], [1, 1])
     optimizer = erl.PerMemberAdam(population.parameters(), args.distill_lr)
@@ -607,8 +670,7 @@ def test_the_teacher_is_the_elite_with_probability_teacher_elite_prob():
     # and distillation follows that choice: members act near -0.76, the RL actor near +0.76
     means = {}
     for prob in (0.0, 1.0):
-        setup = generation_setup(seed=1, teacher_elite_prob=prob, mutation="none", distill_steps=40,
-                                 distill_lr=1e-2)
+        setup = generation_setup(seed=1, teacher_elite_prob=prob, mutation="none", distill_steps=40, distill_lr=1e-2)
         sac, population = setup[1], setup[2]
         with torch.no_grad():
             population.mean_head.weight.zero_(), population.mean_head.bias.fill_(-1.0)
@@ -639,9 +701,11 @@ def test_q_augmented_fitness_happens_with_probability_q_fitness_prob():
 def test_the_tournament_runs_over_the_whole_ranking_as_erl_and_pderl():
     """ERL's and PDERL's selection_tournament draw from every ranked member, the elite included: a tournament the
     elite wins picks no survivor among the others (ours keeps the elite anyway)."""
+
     class AlwaysTheBest:  # every tournament draws rank 0 only
         def integers(self, high, size):
             return np.zeros(size, dtype=int)
+
     elites, survivors, replaced = erl.select_next_generation(np.array([1.0, 5.0, 2.0, 3.0]), 1, 3, AlwaysTheBest())
     assert elites == [1] and survivors == [] and sorted(replaced) == [0, 2, 3]
 
@@ -653,7 +717,7 @@ def test_members_store_a_time_limit_end_as_not_terminal_and_a_real_end_as_termin
     start = buffer.size
     gen = generation(*setup)
     assert gen.frames == 14 and buffer.size == start + 14
-    assert buffer.terminated[start:buffer.size].sum().item() == 1.0  # only the terminated episode's last step
+    assert buffer.terminated[start : buffer.size].sum().item() == 1.0  # only the terminated episode's last step
 
 
 # ---------------------------------------------------------------- the SAC learner's schedule
@@ -661,8 +725,7 @@ def sac_setup(**overrides):
     torch.manual_seed(0)
     args = erl.Args(**{**dict(num_q=2, critic_hidden=16, critic_layers=1, actor_hidden=16, batch_size=8), **overrides})
     buffer = erl.ReplayBuffer(100, 3, 2, args.sigma_history_len, torch.device("cpu"))
-    buffer.add(np.random.randn(50, 3), np.random.randn(50, 3), np.random.uniform(-1, 1, (50, 2)), np.ones(50),
-               np.zeros(50))
+    buffer.add(np.random.randn(50, 3), np.random.randn(50, 3), np.random.uniform(-1, 1, (50, 2)), np.ones(50), np.zeros(50))
     return erl.EnsembleSAC(3, 2, -np.ones(2), np.ones(2), args, buffer, torch.device("cpu"))
 
 
@@ -715,10 +778,13 @@ def adam_steps(optimizer):
     return int(next(iter(optimizer.state.values()))["step"]) if optimizer.state else 0
 
 
-@pytest.mark.parametrize("compensate, target_frequency, actor_steps, target_moves", [
-    (False, 0, 2, [True, False, True, False]),  # authors: actor, alpha and targets every 2nd update
-    (True, 1, 4, [True, True, True, True]),  # CleanRL: 2 actor/alpha steps every 2nd update, targets every update
-])
+@pytest.mark.parametrize(
+    "compensate, target_frequency, actor_steps, target_moves",
+    [
+        (False, 0, 2, [True, False, True, False]),  # authors: actor, alpha and targets every 2nd update
+        (True, 1, 4, [True, True, True, True]),  # CleanRL: 2 actor/alpha steps every 2nd update, targets every update
+    ],
+)
 def test_policy_delay_compensation_and_target_frequency(compensate, target_frequency, actor_steps, target_moves):
     sac = sac_setup(policy_frequency=2, policy_delay_compensation=compensate, target_frequency=target_frequency)
     moves = []
@@ -730,11 +796,14 @@ def test_policy_delay_compensation_and_target_frequency(compensate, target_frequ
     assert adam_steps(sac.critic_optimizer) == 4 and moves == target_moves
 
 
-@pytest.mark.parametrize("episode_actor_steps, in_episode, actor_steps, target_moves", [
-    ("delayed", True, 2, [True, False, True, False]),  # one counter throughout: every 2nd update, in the episode too
-    ("every-update", True, 4, [True, True, True, True]),  # authors: every update of the RL actor's episode
-    ("every-update", False, 2, [True, False, True, False]),  # ... and still every 2nd after the generation
-])
+@pytest.mark.parametrize(
+    "episode_actor_steps, in_episode, actor_steps, target_moves",
+    [
+        ("delayed", True, 2, [True, False, True, False]),  # one counter throughout: every 2nd update, in the episode too
+        ("every-update", True, 4, [True, True, True, True]),  # authors: every update of the RL actor's episode
+        ("every-update", False, 2, [True, False, True, False]),  # ... and still every 2nd after the generation
+    ],
+)
 def test_actor_steps_during_the_rl_episode(episode_actor_steps, in_episode, actor_steps, target_moves):
     sac = sac_setup(policy_frequency=2, episode_actor_steps=episode_actor_steps)
     moves = []
@@ -759,8 +828,18 @@ def test_noise_per_sample_or_one_per_batch(noise_per):
     population = erl.Actor(3, 3, 2, 16, -np.ones(2), np.ones(2))
     real_sample = population.sample
     population.sample = lambda obs, noise=None, members=None: seen.append(noise) or real_sample(obs, noise, members)
-    erl.distill(population, [1, 2], np.zeros(2, dtype=bool), 0, sac.actor, sac.buffer,
-                erl.PerMemberAdam(population.parameters(), 1e-3), steps=1, batch_size=8, noise_per=noise_per)
+    erl.distill(
+        population,
+        [1, 2],
+        np.zeros(2, dtype=bool),
+        0,
+        sac.actor,
+        sac.buffer,
+        erl.PerMemberAdam(population.parameters(), 1e-3),
+        steps=1,
+        batch_size=8,
+        noise_per=noise_per,
+    )
     # update: a' and the actor's a; distillation, twice (1 step + the gradient batch): teachers flat, then students
     assert [tuple(z.shape) for z in seen] == [(1, 8, 2)] * 2 + [(1, 16, 2), (2, 8, 2)] * 2
     for z in seen:
@@ -787,10 +866,8 @@ def test_the_actor_maximises_the_mean_of_the_critics_or_their_min():
 def batch_and_noise(sac, idx, seed=5):
     """The transitions `idx` of sac's buffer as update() hands them to the steps, with their two noises."""
     gen, buffer = torch.Generator().manual_seed(seed), sac.buffer
-    batch = (buffer.obs[idx], buffer.actions[idx], buffer.rewards[idx], buffer.next_obs[idx], buffer.terminated[idx],
-             idx)
-    return batch, torch.randn(1, len(idx), sac.act_dim, generator=gen), torch.randn(1, len(idx), sac.act_dim,
-                                                                                     generator=gen)
+    batch = (buffer.obs[idx], buffer.actions[idx], buffer.rewards[idx], buffer.next_obs[idx], buffer.terminated[idx], idx)
+    return batch, torch.randn(1, len(idx), sac.act_dim, generator=gen), torch.randn(1, len(idx), sac.act_dim, generator=gen)
 
 
 def one_update(sac, batch, next_noise, actor_noise):
@@ -830,8 +907,16 @@ def test_a_compiled_run_goes_through_the_compiled_steps_on_the_eager_schedule(mo
         return lambda *a: (compiled_calls.append(fn.__name__), compiled(*a))[1]
 
     monkeypatch.setattr(torch, "compile", counting_compile)
-    flags = dict(dynamic_batch=False, batch_size=16, pop_size=0, total_timesteps=560, learning_starts=500,
-                 eval_freq=0, bias_eval_freq=0, seed=4)
+    flags = dict(
+        dynamic_batch=False,
+        batch_size=16,
+        pop_size=0,
+        total_timesteps=560,
+        learning_starts=500,
+        eval_freq=0,
+        bias_eval_freq=0,
+        seed=4,
+    )
     compiled = erl.main(tiny_args(compile=True, **flags))
     monkeypatch.setattr(torch, "compile", real_compile)
     eager = erl.main(tiny_args(**flags))
@@ -842,10 +927,26 @@ def test_a_compiled_run_goes_through_the_compiled_steps_on_the_eager_schedule(mo
 
 # ---------------------------------------------------------------- the script end to end (tiny budgets)
 def tiny_args(**overrides):
-    base = dict(total_timesteps=1200, learning_starts=400, buffer_size=5000, batch_size=32, num_q=3,
-                critic_hidden=32, critic_layers=1, actor_hidden=32, pop_size=3, distill_steps=2,
-                distill_batch_size=16, eval_freq=600, eval_episodes=2, bias_eval_freq=600, print_freq=0,
-                threads=1, cuda=False, log_dir=os.path.join(ROOT, "runs", "tests"))
+    base = dict(
+        total_timesteps=1200,
+        learning_starts=400,
+        buffer_size=5000,
+        batch_size=32,
+        num_q=3,
+        critic_hidden=32,
+        critic_layers=1,
+        actor_hidden=32,
+        pop_size=3,
+        distill_steps=2,
+        distill_batch_size=16,
+        eval_freq=600,
+        eval_episodes=2,
+        bias_eval_freq=600,
+        print_freq=0,
+        threads=1,
+        cuda=False,
+        log_dir=os.path.join(ROOT, "runs", "tests"),
+    )
     base.update(overrides)
     return erl.Args(**base)
 
@@ -875,14 +976,32 @@ def test_evaluation_reports_rl_actor_elite_and_their_max(erltd_run):
 
 def test_tensorboard_has_every_required_scalar(erltd_run):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
     run_dir = os.path.join(ROOT, "runs", "tests", erltd_run["run_name"])
     events = EventAccumulator(run_dir)
     events.Reload()
     tags = set(events.Tags()["scalars"])
-    required = {"eval/return", "eval/rl_return", "eval/elite_return", "charts/episodic_return", "charts/SPS",
-                "losses/qf_loss", "losses/actor_loss", "losses/alpha", "q/sigma_mean", "q/truncation_fraction",
-                "q/penalty_mean", "q/bias", "q/normalized_bias", "ea/fitness_max", "ea/fitness_mean",
-                "ea/teacher_is_rl", "ea/distill_loss", "ea/mutation_size", "ea/mutation_size_min"}
+    required = {
+        "eval/return",
+        "eval/rl_return",
+        "eval/elite_return",
+        "charts/episodic_return",
+        "charts/SPS",
+        "losses/qf_loss",
+        "losses/actor_loss",
+        "losses/alpha",
+        "q/sigma_mean",
+        "q/truncation_fraction",
+        "q/penalty_mean",
+        "q/bias",
+        "q/normalized_bias",
+        "ea/fitness_max",
+        "ea/fitness_mean",
+        "ea/teacher_is_rl",
+        "ea/distill_loss",
+        "ea/mutation_size",
+        "ea/mutation_size_min",
+    }
     assert required <= tags, required - tags
     assert min(e.value for e in events.Scalars("ea/mutation_size_min")) > 0  # every student of every generation moved
     assert "hyperparameters/text_summary" in events.Tags()["tensors"]
@@ -896,8 +1015,7 @@ def test_saved_model_loads_with_weights_only_and_evaluates(erltd_run):
     ckpt = torch.load(path, weights_only=True)
     population = erl.Actor(3, 11, 3, 32, [-1] * 3, [1] * 3)
     population.load_state_dict(ckpt["population"])
-    assert torch.allclose(elite.deterministic_action(obs),
-                          population.deterministic_action(obs, members=[ckpt["elite_index"]]))
+    assert torch.allclose(elite.deterministic_action(obs), population.deterministic_action(obs, members=[ckpt["elite_index"]]))
     result = erl.main(tiny_args(evaluate_checkpoint=path))
     assert set(result) == {"rl_return", "elite_return"} and all(np.isfinite(list(result.values())))
 
@@ -910,6 +1028,7 @@ def buffer_of_a_run(monkeypatch, **overrides):
         def __init__(self, *a, **k):
             super().__init__(*a, **k)
             made.append(self)
+
     monkeypatch.setattr(erl, "ReplayBuffer", Recorded)
     summary = erl.main(tiny_args(eval_freq=0, bias_eval_freq=0, **overrides))
     return made[0], summary
@@ -917,16 +1036,17 @@ def buffer_of_a_run(monkeypatch, **overrides):
 
 def test_a_time_limit_end_is_stored_as_not_terminal_for_the_rl_actor_and_the_members(monkeypatch):
     import gymnasium as gym
+
     if "ShortPendulum-v1" not in gym.registry:  # never terminates; every episode is cut at 25 steps
-        gym.register("ShortPendulum-v1", entry_point="gymnasium.envs.classic_control.pendulum:PendulumEnv",
-                     max_episode_steps=25)
+        gym.register(
+            "ShortPendulum-v1", entry_point="gymnasium.envs.classic_control.pendulum:PendulumEnv", max_episode_steps=25
+        )
     buffer, s = buffer_of_a_run(monkeypatch, env_id="ShortPendulum-v1", total_timesteps=600, learning_starts=200)
     assert s["rl_frames"] >= 250 and s["population_frames"] >= 150 and buffer.size == 600
-    assert buffer.terminated[:buffer.size].sum().item() == 0.0
+    assert buffer.terminated[: buffer.size].sum().item() == 0.0
     # the other way round: Hopper's random episodes end by falling over (terminated) within 200 frames
-    buffer, s = buffer_of_a_run(monkeypatch, pop_size=0, num_q=2, backup="min", total_timesteps=200,
-                                learning_starts=200)
-    assert buffer.terminated[:buffer.size].sum().item() >= 1.0
+    buffer, s = buffer_of_a_run(monkeypatch, pop_size=0, num_q=2, backup="min", total_timesteps=200, learning_starts=200)
+    assert buffer.terminated[: buffer.size].sum().item() >= 1.0
 
 
 def test_track_keeps_the_scalars_in_an_offline_wandb_run(tmp_path, monkeypatch):
@@ -942,13 +1062,18 @@ def test_track_keeps_the_scalars_in_an_offline_wandb_run(tmp_path, monkeypatch):
 
 
 def test_track_without_wandb_is_one_line_and_nothing_else_needs_it(monkeypatch):
-    assert_one_line_error("erltd_continuous.py", ["--track", "--total-timesteps", "10"], "--track needs wandb",
-                          PYTHONPATH=os.path.join(ROOT, "tests", "no_wandb"))
+    assert_one_line_error(
+        "erltd_continuous.py",
+        ["--track", "--total-timesteps", "10"],
+        "--track needs wandb",
+        PYTHONPATH=os.path.join(ROOT, "tests", "no_wandb"),
+    )
 
 
 def test_a_note_says_when_the_run_never_leaves_the_random_phase(capsys):
-    s = erl.main(tiny_args(pop_size=0, num_q=2, backup="min", total_timesteps=100, learning_starts=100,
-                           eval_freq=0, bias_eval_freq=0))
+    s = erl.main(
+        tiny_args(pop_size=0, num_q=2, backup="min", total_timesteps=100, learning_starts=100, eval_freq=0, bias_eval_freq=0)
+    )
     assert s["updates"] <= 1 and "plays random actions only" in capsys.readouterr().out
 
 
@@ -984,9 +1109,15 @@ def test_plain_sac_mode_without_population():
     assert all("elite_return" not in h for h in s["eval_history"])
 
 
-@pytest.mark.parametrize("overrides", [dict(backup="redq", num_q=4), dict(mutation="gaussian"),
-                                       dict(mutation="distill-authors", backup="nt", spread="variance"),
-                                       dict(mutation="none", backup="mean", num_q=1, episodes_per_member=2)])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        dict(backup="redq", num_q=4),
+        dict(mutation="gaussian"),
+        dict(mutation="distill-authors", backup="nt", spread="variance"),
+        dict(mutation="none", backup="mean", num_q=1, episodes_per_member=2),
+    ],
+)
 def test_variants_run(overrides):
     s = erl.main(tiny_args(total_timesteps=700, eval_freq=0, bias_eval_freq=0, **overrides))
     assert s["frames"] == 700 and s["population_frames"] > 0 and np.isfinite(s["final_return"])
@@ -999,20 +1130,23 @@ def test_same_seed_same_learning_curve():
     assert other["eval_history"] != runs[0]["eval_history"]
 
 
-@pytest.mark.parametrize("overrides, message", [
-    (dict(num_q=1), "--backup tv needs an ensemble"),
-    (dict(pop_size=1), "leaves no student"),
-    (dict(batch_size=-3), "--batch-size is -3"),
-    (dict(pop_size=-1), "--pop-size is -1"),
-    (dict(sigma_history_len=1), "--sigma-history-len is 1"),
-    (dict(q_fitness_prob=1.5), "a probability"),
-    (dict(teacher_elite_prob=-0.1), "a probability"),
-    (dict(gamma=1.5), "--gamma is 1.5; it must be in [0.0, 1.0]"),
-    (dict(tau=0.0), "--tau is 0.0; it must be in (0.0, 1.0]"),
-    (dict(max_grad_norm=-1.0), "--max-grad-norm is -1.0"),
-    (dict(actor_q="min", num_q=1, backup="mean"), "--actor-q min needs an ensemble"),
-    (dict(backup="redq", num_q=3, redq_subset=4), "--redq-subset 4 of --num-q 3"),
-])
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (dict(num_q=1), "--backup tv needs an ensemble"),
+        (dict(pop_size=1), "leaves no student"),
+        (dict(batch_size=-3), "--batch-size is -3"),
+        (dict(pop_size=-1), "--pop-size is -1"),
+        (dict(sigma_history_len=1), "--sigma-history-len is 1"),
+        (dict(q_fitness_prob=1.5), "a probability"),
+        (dict(teacher_elite_prob=-0.1), "a probability"),
+        (dict(gamma=1.5), "--gamma is 1.5; it must be in [0.0, 1.0]"),
+        (dict(tau=0.0), "--tau is 0.0; it must be in (0.0, 1.0]"),
+        (dict(max_grad_norm=-1.0), "--max-grad-norm is -1.0"),
+        (dict(actor_q="min", num_q=1, backup="mean"), "--actor-q min needs an ensemble"),
+        (dict(backup="redq", num_q=3, redq_subset=4), "--redq-subset 4 of --num-q 3"),
+    ],
+)
 @BOTH
 def test_every_shared_argument_check_holds_in_both_scripts(script, overrides, message):
     with pytest.raises(SystemExit) as stop:
@@ -1020,59 +1154,116 @@ def test_every_shared_argument_check_holds_in_both_scripts(script, overrides, me
     assert message in str(stop.value.code) and "\n" not in str(stop.value.code)
 
 
-@pytest.mark.parametrize("flags, message", [
-    (["--env-id", "NoSuchEnv-v0"], "cannot make --env-id NoSuchEnv-v0"),
-    (["--env-id", "CartPole-v1"], "Discrete action space"),
-    (["--num-q", "1"], "--backup tv needs an ensemble"),
-    (["--pop-size", "1"], "leaves no student"),
-    (["--batch-size", "-3"], "--batch-size is -3"),
-    (["--pop-size", "-1"], "--pop-size is -1"),
-    (["--q-fitness-prob", "1.5"], "a probability"),
-    (["--evaluate-checkpoint", "missing.pt"], "no such file"),
-    (["--gamma", "1.5"], "--gamma is 1.5"),
-])
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--env-id", "NoSuchEnv-v0"], "cannot make --env-id NoSuchEnv-v0"),
+        (["--env-id", "CartPole-v1"], "Discrete action space"),
+        (["--num-q", "1"], "--backup tv needs an ensemble"),
+        (["--pop-size", "1"], "leaves no student"),
+        (["--batch-size", "-3"], "--batch-size is -3"),
+        (["--pop-size", "-1"], "--pop-size is -1"),
+        (["--q-fitness-prob", "1.5"], "a probability"),
+        (["--evaluate-checkpoint", "missing.pt"], "no such file"),
+        (["--gamma", "1.5"], "--gamma is 1.5"),
+    ],
+)
 def test_bad_input_exits_with_one_line(flags, message):
     assert_one_line_error("erltd_continuous.py", flags, message)
 
 
 @pytest.mark.parametrize("script_name", ["erltd_continuous.py", "erltd_drq_pixels.py"])
 def test_a_flag_that_does_not_exist_is_tyros_own_error(script_name):
-    result = subprocess.run([sys.executable, "-W", "ignore", os.path.join(ROOT, script_name), "--alpha-hi", "0.5"],
-                            capture_output=True, text=True, timeout=120, cwd=ROOT,
-                            env=dict(os.environ, MUJOCO_GL="egl"))
+    result = subprocess.run(
+        [sys.executable, "-W", "ignore", os.path.join(ROOT, script_name), "--alpha-hi", "0.5"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+        env=dict(os.environ, MUJOCO_GL="egl"),
+    )
     assert result.returncode != 0 and "Traceback" not in result.stderr and "--alpha-hi" in result.stderr
 
 
 def test_capture_video_writes_evaluation_videos(tmp_path, monkeypatch):
     pytest.importorskip("moviepy")
     monkeypatch.chdir(tmp_path)
-    erl.main(tiny_args(total_timesteps=450, eval_freq=0, eval_episodes=1, bias_eval_freq=0, capture_video=True,
-                       log_dir=str(tmp_path / "runs")))
+    erl.main(
+        tiny_args(
+            total_timesteps=450,
+            eval_freq=0,
+            eval_episodes=1,
+            bias_eval_freq=0,
+            capture_video=True,
+            log_dir=str(tmp_path / "runs"),
+        )
+    )
     videos = glob.glob(str(tmp_path / "videos" / "*" / "eval-episode-*.mp4"))
     assert len(videos) == 2 and all(os.path.getsize(v) > 1000 for v in videos)  # the RL actor's and the elite's
 
 
 # ---------------------------------------------------------------- long runs: checkpoints, resume, signals, NaN guard
 SCRIPT = os.path.join(ROOT, "erltd_continuous.py")
-TINY_FLAGS = ["--total-timesteps", "1500", "--learning-starts", "400", "--buffer-size", "5000", "--batch-size", "32",
-              "--num-q", "3", "--critic-hidden", "32", "--critic-layers", "1", "--actor-hidden", "32", "--pop-size",
-              "3", "--distill-steps", "2", "--distill-batch-size", "16", "--eval-freq", "300", "--eval-episodes", "2",
-              "--bias-eval-freq", "500", "--print-freq", "0", "--threads", "1", "--no-cuda", "--save-model"]
+TINY_FLAGS = [
+    "--total-timesteps",
+    "1500",
+    "--learning-starts",
+    "400",
+    "--buffer-size",
+    "5000",
+    "--batch-size",
+    "32",
+    "--num-q",
+    "3",
+    "--critic-hidden",
+    "32",
+    "--critic-layers",
+    "1",
+    "--actor-hidden",
+    "32",
+    "--pop-size",
+    "3",
+    "--distill-steps",
+    "2",
+    "--distill-batch-size",
+    "16",
+    "--eval-freq",
+    "300",
+    "--eval-episodes",
+    "2",
+    "--bias-eval-freq",
+    "500",
+    "--print-freq",
+    "0",
+    "--threads",
+    "1",
+    "--no-cuda",
+    "--save-model",
+]
 
 
 def script(*flags, **popen):
-    return subprocess.Popen([sys.executable, "-W", "ignore", SCRIPT, *flags], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=ROOT, **popen)
+    return subprocess.Popen(
+        [sys.executable, "-W", "ignore", SCRIPT, *flags],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+        **popen,
+    )
 
 
 def our_lines(stderr):
     """stderr without gymnasium's -v4 deprecation warning (two lines) and MuJoCo's own warnings."""
-    return [l for l in stderr.splitlines() if l.strip() and "deprecation" not in l.lower()
-            and not l.startswith("WARNING: Nan, Inf")]
+    return [
+        l
+        for l in stderr.splitlines()
+        if l.strip() and "deprecation" not in l.lower() and not l.startswith("WARNING: Nan, Inf")
+    ]
 
 
 def summary_of(stdout):
-    return json.loads(next(l for l in stdout.splitlines() if l.startswith("summary "))[len("summary "):])
+    return json.loads(next(l for l in stdout.splitlines() if l.startswith("summary "))[len("summary ") :])
 
 
 def final_weights(summary):
@@ -1105,6 +1296,7 @@ def test_a_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_as_the
         assert all(torch.equal(mine[part][k], theirs[part][k]) for k in theirs[part]), part
     # TensorBoard continued in the same run folder without duplicate steps
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
     events = EventAccumulator(run_dir)
     events.Reload()
     steps = [e.step for e in events.Scalars("eval/return")]
@@ -1121,6 +1313,7 @@ def test_a_kill_during_the_checkpoint_write_leaves_the_previous_checkpoint_loada
     def dies_half_way(obj, f):
         f.write(b"PK\x03\x04 half a zip")
         raise KeyboardInterrupt  # as if the process were killed here
+
     monkeypatch.setattr(torch, "save", dies_half_way)
     with pytest.raises(KeyboardInterrupt):
         erl.write_checkpoint(path, {"script": erl.SCRIPT, "weights": torch.zeros(5)})
@@ -1129,8 +1322,9 @@ def test_a_kill_during_the_checkpoint_write_leaves_the_previous_checkpoint_loada
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_a_signal_writes_a_checkpoint_says_how_to_resume_and_exits_cleanly(tmp_path, sig, code):
-    proc = script(*TINY_FLAGS, "--total-timesteps", "100000", "--checkpoint-freq", "0", "--eval-freq", "0",
-                  "--log-dir", str(tmp_path))
+    proc = script(
+        *TINY_FLAGS, "--total-timesteps", "100000", "--checkpoint-freq", "0", "--eval-freq", "0", "--log-dir", str(tmp_path)
+    )
     while not glob.glob(str(tmp_path / "*" / "events.*")):
         time.sleep(0.05)
     time.sleep(3)  # into the learning phase
@@ -1151,21 +1345,22 @@ def test_a_signal_writes_a_checkpoint_says_how_to_resume_and_exits_cleanly(tmp_p
 
 
 def test_a_second_signal_exits_at_once():
-    code = ("import erltd_continuous as erl, os, signal, time\n"
-            "stop = erl.StopRequest()\n"
-            "os.kill(os.getpid(), signal.SIGINT)\n"
-            "time.sleep(0.2)\n"
-            "assert stop.signum == signal.SIGINT\n"
-            "os.kill(os.getpid(), signal.SIGINT)\n"
-            "time.sleep(5)\n"
-            "print('still running')\n")
+    code = (
+        "import erltd_continuous as erl, os, signal, time\n"
+        "stop = erl.StopRequest()\n"
+        "os.kill(os.getpid(), signal.SIGINT)\n"
+        "time.sleep(0.2)\n"
+        "assert stop.signum == signal.SIGINT\n"
+        "os.kill(os.getpid(), signal.SIGINT)\n"
+        "time.sleep(5)\n"
+        "print('still running')\n"
+    )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert result.returncode == 130 and "still running" not in result.stdout and "Traceback" not in result.stderr
 
 
 def test_non_finite_losses_stop_the_run_in_one_line_and_keep_the_last_good_checkpoint(tmp_path):
-    proc = script(*TINY_FLAGS, "--q-lr", "1e30", "--policy-lr", "1e30", "--checkpoint-freq", "200",
-                  "--log-dir", str(tmp_path))
+    proc = script(*TINY_FLAGS, "--q-lr", "1e30", "--policy-lr", "1e30", "--checkpoint-freq", "200", "--log-dir", str(tmp_path))
     out, err = proc.communicate(timeout=300)
     ours = [l for l in err.splitlines() if "erltd_continuous.py: error:" in l]
     assert proc.returncode != 0 and "Traceback" not in err and len(ours) == 1, err
@@ -1178,8 +1373,11 @@ def test_non_finite_losses_stop_the_run_in_one_line_and_keep_the_last_good_check
 
 
 def test_the_summary_is_strict_json():
-    assert erl.strict_json({"a": math.nan, "b": [1.0, math.inf], "c": {"d": 2}}) == {"a": None, "b": [1.0, None],
-                                                                                   "c": {"d": 2}}
+    assert erl.strict_json({"a": math.nan, "b": [1.0, math.inf], "c": {"d": 2}}) == {
+        "a": None,
+        "b": [1.0, None],
+        "c": {"d": 2},
+    }
 
 
 class RunsCode:
@@ -1188,16 +1386,23 @@ class RunsCode:
 
 
 CHECKPOINT_ERRORS = [
-    ("missing", "no such file"), ("directory", "no such file"), ("empty", "is not a readable checkpoint"),
-    ("truncated", "is not a readable checkpoint"), ("garbage", "is not a readable checkpoint"),
-    ("foreign", "is not a checkpoint of erltd_continuous.py"), ("pixels", "is a checkpoint of erltd_drq_pixels.py"),
+    ("missing", "no such file"),
+    ("directory", "no such file"),
+    ("empty", "is not a readable checkpoint"),
+    ("truncated", "is not a readable checkpoint"),
+    ("garbage", "is not a readable checkpoint"),
+    ("foreign", "is not a checkpoint of erltd_continuous.py"),
+    ("pixels", "is a checkpoint of erltd_drq_pixels.py"),
     ("code", "is not a readable checkpoint (UnpicklingError)"),
 ]
 
 
 # every case for --resume; --evaluate-checkpoint goes through the same read_checkpoint, four cases suffice there
-@pytest.mark.parametrize("flag, kind, message", [("--resume", k, m) for k, m in CHECKPOINT_ERRORS] + [
-    ("--evaluate-checkpoint", k, m) for k, m in CHECKPOINT_ERRORS if k in ("missing", "truncated", "pixels", "code")])
+@pytest.mark.parametrize(
+    "flag, kind, message",
+    [("--resume", k, m) for k, m in CHECKPOINT_ERRORS]
+    + [("--evaluate-checkpoint", k, m) for k, m in CHECKPOINT_ERRORS if k in ("missing", "truncated", "pixels", "code")],
+)
 def test_checkpoint_errors_are_one_line(tmp_path, flag, kind, message):
     path = tmp_path / "checkpoint.pt"
     if kind == "directory":
@@ -1221,8 +1426,7 @@ def test_checkpoint_errors_are_one_line(tmp_path, flag, kind, message):
 
 
 def test_resume_refuses_a_changed_flag_in_one_line(tmp_path):
-    erl.main(tiny_args(total_timesteps=500, eval_freq=0, bias_eval_freq=0, checkpoint_freq=450,
-                       log_dir=str(tmp_path)))
+    erl.main(tiny_args(total_timesteps=500, eval_freq=0, bias_eval_freq=0, checkpoint_freq=450, log_dir=str(tmp_path)))
     run_dir = glob.glob(str(tmp_path / "*"))[0]
     assert_one_line_error("erltd_continuous.py", ["--resume", run_dir, "--seed", "7"], "--seed 7 differs from the run's 1")
 
@@ -1242,12 +1446,14 @@ def out_of_range(script, name):
     return values + ([math.nan, math.inf, -math.inf] if floats else [])
 
 
-BAD_NUMBERS = [(script, name, value) for script in (erl, pixels) for name in numeric_flags(script)
-               for value in out_of_range(script, name)]
+BAD_NUMBERS = [
+    (script, name, value) for script in (erl, pixels) for name in numeric_flags(script) for value in out_of_range(script, name)
+]
 
 
-@pytest.mark.parametrize("script, name, value", BAD_NUMBERS,
-                         ids=[f"{s.__name__.split('_')[-1]}-{n}-{v}" for s, n, v in BAD_NUMBERS])
+@pytest.mark.parametrize(
+    "script, name, value", BAD_NUMBERS, ids=[f"{s.__name__.split('_')[-1]}-{n}-{v}" for s, n, v in BAD_NUMBERS]
+)
 def test_every_numeric_flag_outside_its_range_is_one_line(script, name, value):
     with pytest.raises(SystemExit) as stop:
         script.validate_args(script.Args(**{name: value}))
@@ -1268,16 +1474,28 @@ def test_every_numeric_flag_has_a_range_and_its_least_legal_value_passes(script)
 
 
 def test_the_twins_share_their_numeric_ranges():
-    own = {"learning_starts", "target_frequency", "frame_stack", "feature_dim", "num_augmentations", "action_repeat",
-           "image_size"}  # the state script's and the pixel script's own flags; learning_starts' -1 is pixels' auto
+    own = {
+        "learning_starts",
+        "target_frequency",
+        "frame_stack",
+        "feature_dim",
+        "num_augmentations",
+        "action_repeat",
+        "image_size",
+    }  # the state script's and the pixel script's own flags; learning_starts' -1 is pixels' auto
     shared = set(erl.NUMERIC_RANGES) & set(pixels.NUMERIC_RANGES) - own
     assert shared and all(erl.NUMERIC_RANGES[n] == pixels.NUMERIC_RANGES[n] for n in shared)
 
 
 @pytest.mark.parametrize("script_name", ["erltd_continuous.py", "erltd_drq_pixels.py"])
-@pytest.mark.parametrize("flags, message", [(["--q-lr", "nan"], "--q-lr is nan"),
-                                            (["--policy-lr", "-1"], "--policy-lr is -1.0"),
-                                            (["--alpha-init", "-1"], "--alpha-init is -1.0")])
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--q-lr", "nan"], "--q-lr is nan"),
+        (["--policy-lr", "-1"], "--policy-lr is -1.0"),
+        (["--alpha-init", "-1"], "--alpha-init is -1.0"),
+    ],
+)
 def test_bad_numbers_on_the_command_line_are_one_line(script_name, flags, message):
     assert_one_line_error(script_name, flags, message, MUJOCO_GL="egl")
 
@@ -1310,11 +1528,11 @@ def test_the_updates_that_pay_for_the_population_use_the_dynamic_batch(script, m
         args = tiny_args(log_dir=str(tmp_path))
     else:
         from test_erltd_drq_pixels import tiny_args as tiny_pixel_args
+
         args = tiny_pixel_args(log_dir=str(tmp_path))
     summary = script.main(args)
     # one paid update per population agent step (the pixel script's frames are agent steps x action repeat)
-    assert summary["population_frames"] > 0 and len(paid) == summary["population_frames"] // summary.get(
-        "action_repeat", 1)
+    assert summary["population_frames"] > 0 and len(paid) == summary["population_frames"] // summary.get("action_repeat", 1)
     assert all(batch == expected for batch, expected in paid) and any(b != args.batch_size for b, _ in paid)
     assert len(every_update) == summary["updates"]  # the rest, inside the RL actor's episodes: `batch_size`
     assert every_update.count(args.batch_size) == summary["updates"] - len(paid)
@@ -1322,7 +1540,7 @@ def test_the_updates_that_pay_for_the_population_use_the_dynamic_batch(script, m
 
 # A research change above the ruler: a new optimiser in the learner and a new field in the buffer, patched in from
 # outside both scripts (no edit below the ruler). The checkpoint must find and restore them by itself.
-RESEARCH_CHANGE = '''
+RESEARCH_CHANGE = """
 import json, os, sys
 import torch, tyro
 sys.path.insert(0, {root!r})
@@ -1355,31 +1573,40 @@ script.main(tyro.cli(script.Args))
 learner = learners[-1]
 print("extra " + json.dumps({{"bonus": learner.bonus.tolist(), "visits": learner.buffer.visits.tolist(),
                               "adam": learner.bonus_optimizer.state_dict()["state"][0]["exp_avg"].tolist()}}))
-'''
+"""
 
 
 @pytest.mark.parametrize("which", ["state", "pixels"])
 def test_state_added_above_the_ruler_is_checkpointed_and_resumed_bitwise_without_an_edit_below(tmp_path, which):
     from test_erltd_drq_pixels import TINY_PIXEL_FLAGS
 
-    module, learner, buffer = (("erltd_continuous", "script.EnsembleSAC", "script.ReplayBuffer") if which == "state"
-                               else ("erltd_drq_pixels", "script.EnsembleDrQ", "script.FrameStackReplayBuffer"))
+    module, learner, buffer = (
+        ("erltd_continuous", "script.EnsembleSAC", "script.ReplayBuffer")
+        if which == "state"
+        else ("erltd_drq_pixels", "script.EnsembleDrQ", "script.FrameStackReplayBuffer")
+    )
     driver = tmp_path / "research.py"
     driver.write_text(RESEARCH_CHANGE.format(root=ROOT, module=module, learner=learner, buffer=buffer))
-    flags = (TINY_FLAGS + ["--checkpoint-freq", "600"] if which == "state"
-             else TINY_PIXEL_FLAGS + ["--checkpoint-freq", "1000"])
+    flags = TINY_FLAGS + ["--checkpoint-freq", "600"] if which == "state" else TINY_PIXEL_FLAGS + ["--checkpoint-freq", "1000"]
 
     def start(*more):
-        return subprocess.Popen([sys.executable, "-W", "ignore", str(driver), *more],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
-                                env=dict(os.environ, MUJOCO_GL="egl"))
+        return subprocess.Popen(
+            [sys.executable, "-W", "ignore", str(driver), *more],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+            env=dict(os.environ, MUJOCO_GL="egl"),
+        )
 
     def ended(proc):
         out, err = proc.communicate(timeout=600)
         assert proc.returncode == 0, err
         lines = out.splitlines()
-        return (json.loads(next(l for l in lines if l.startswith("summary "))[8:]),
-                json.loads(next(l for l in lines if l.startswith("extra "))[6:]))
+        return (
+            json.loads(next(l for l in lines if l.startswith("summary "))[8:]),
+            json.loads(next(l for l in lines if l.startswith("extra "))[6:]),
+        )
 
     whole_summary, whole_extra = ended(start(*flags, "--log-dir", str(tmp_path / "whole")))
     run_dir = kill_after_the_first_checkpoint(start(*flags, "--log-dir", str(tmp_path / "killed")), tmp_path / "killed")
@@ -1396,11 +1623,13 @@ def test_a_field_a_checkpoint_cannot_save_is_one_line_at_the_first_checkpoint(sc
     def with_a_file(self, *args, **kwargs):
         init(self, *args, **kwargs)
         self.log_file = open(os.devnull)  # no checkpoint can restore an open file
+
     monkeypatch.setattr(learner, "__init__", with_a_file)
     if script is erl:
         args = tiny_args(log_dir=str(tmp_path), checkpoint_freq=600)
     else:
         from test_erltd_drq_pixels import tiny_args as tiny_pixel_args
+
         args = tiny_pixel_args(log_dir=str(tmp_path), checkpoint_freq=1000)
     with pytest.raises(SystemExit) as stop:
         script.main(args)
@@ -1427,8 +1656,9 @@ class PixelEnv:
 def watch_actions(actor, monkeypatch):
     """Records which of `actor`'s two ways of acting each forward used: 'deterministic' or 'sample'."""
     used, deterministic, sample = [], actor.deterministic_action, actor.sample
-    monkeypatch.setattr(actor, "deterministic_action", lambda *a, **k: used.append("deterministic") or
-                        deterministic(*a, **k), raising=False)
+    monkeypatch.setattr(
+        actor, "deterministic_action", lambda *a, **k: used.append("deterministic") or deterministic(*a, **k), raising=False
+    )
     monkeypatch.setattr(actor, "sample", lambda *a, **k: used.append("sample") or sample(*a, **k), raising=False)
     return used
 
@@ -1440,7 +1670,9 @@ def test_evaluation_plays_the_actors_deterministic_action(script, monkeypatch):
     if script is pixels:
         score = pixels.evaluate(learner.actor, learner.encode, [PixelEnv(), PixelEnv()], torch.device("cpu"))
     else:
-        score = erl.evaluate(learner.actor, [ConstantRewardEnv(truncate_at=5), ConstantRewardEnv(truncate_at=5)], torch.device("cpu"))
+        score = erl.evaluate(
+            learner.actor, [ConstantRewardEnv(truncate_at=5), ConstantRewardEnv(truncate_at=5)], torch.device("cpu")
+        )
     assert score == 5.0 and used and set(used) == {"deterministic"}
 
 
@@ -1462,9 +1694,11 @@ def test_the_populations_rollouts_sample_their_actions(script, monkeypatch):
         with pytest.MonkeyPatch.context() as inside:
             watched.append(watch_actions(population, inside))
             return play(*a, **k)
+
     monkeypatch.setattr(script, "play_episodes", rollout)
-    generation = script.run_generation(learner.args, population, learner, learner.buffer, optimizer, envs,
-                                       np.random.default_rng(0), 100, torch.device("cpu"))
+    generation = script.run_generation(
+        learner.args, population, learner, learner.buffer, optimizer, envs, np.random.default_rng(0), 100, torch.device("cpu")
+    )
     [used] = watched  # one rollout per generation
     assert [len(r) for r in generation.returns] == [1, 1, 1] and used and set(used) == {"sample"}
 

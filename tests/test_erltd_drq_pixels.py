@@ -1,5 +1,6 @@
 """The pixel script: augmentation, frame-stack buffer, action repeat, the components it shares with the state script,
 and tiny end-to-end runs on cartpole-swingup."""
+
 import glob
 import json
 import os
@@ -16,9 +17,14 @@ import torch.nn.functional as F
 
 pytest.importorskip("dm_control")
 import erltd_drq_pixels as pixels  # noqa: E402
-from conftest import (ROOT, assert_one_line_error, assert_provenance_of_a_resumed_run,  # noqa: E402
-                      assert_resumed_frames_per_second_are_its_own, assert_scalars_as_uninterrupted,
-                      kill_after_the_first_checkpoint)
+from conftest import (  # noqa: E402
+    ROOT,
+    assert_one_line_error,
+    assert_provenance_of_a_resumed_run,
+    assert_resumed_frames_per_second_are_its_own,
+    assert_scalars_as_uninterrupted,
+    kill_after_the_first_checkpoint,
+)
 
 
 def test_random_shift_moves_each_sample_by_whole_pixels_within_4_and_differently():
@@ -28,8 +34,12 @@ def test_random_shift_moves_each_sample_by_whole_pixels_within_4_and_differently
     padded = F.pad(images.float(), (4, 4, 4, 4), mode="replicate")
     shifts = []
     for i in range(16):
-        found = [(dx, dy) for dx in range(9) for dy in range(9)
-                 if torch.allclose(shifted[i], padded[i, :, dy:dy + 84, dx:dx + 84], atol=1e-2)]
+        found = [
+            (dx, dy)
+            for dx in range(9)
+            for dy in range(9)
+            if torch.allclose(shifted[i], padded[i, :, dy : dy + 84, dx : dx + 84], atol=1e-2)
+        ]
         assert len(found) == 1, f"sample {i} is not an integer crop of the padded image"
         shifts.append(found[0])
     assert len(set(shifts)) > 4  # drawn per sample
@@ -64,6 +74,7 @@ def test_frame_stack_buffer_returns_exactly_the_stored_frames_across_episode_bou
 class TaggedFrames:
     """A DMCPixels stand-in whose every rendered frame carries a unique id (base-256 digits in its 2 x 2 pixels),
     so that a stack read back from the frame ring names exactly the frames it holds."""
+
     next_id = 0
 
     def __init__(self, episode_steps: int, frame_stack: int, channels: int):
@@ -85,15 +96,17 @@ class TaggedFrames:
         return np.concatenate(self.frames), 0.0, False, self.t == self.episode_steps, {}
 
 
-@pytest.mark.parametrize("writers,stack,episodes_per_member", [(1, 3, 1), (2, 3, 1), (3, 3, 1), (5, 3, 1),
-                                                                (5, 1, 1), (5, 4, 1), (5, 3, 2), (4, 4, 3)])
-def test_frame_ring_matches_a_naive_buffer_with_the_population_writing_side_by_side(writers, stack,
-                                                                                    episodes_per_member):
+@pytest.mark.parametrize(
+    "writers,stack,episodes_per_member",
+    [(1, 3, 1), (2, 3, 1), (3, 3, 1), (5, 3, 1), (5, 1, 1), (5, 4, 1), (5, 3, 2), (4, 4, 3)],
+)
+def test_frame_ring_matches_a_naive_buffer_with_the_population_writing_side_by_side(writers, stack, episodes_per_member):
     """Generations of `writers` envs through play_episodes (streams 0..M-1) and RL episodes (stream -1), in main's
     order, for many turns of the ring: every live transition's stacks equal those a naive buffer stored whole."""
     capacity, episode_steps, channels = 60, 7, 3
-    buffer = pixels.FrameStackReplayBuffer(capacity, (channels, 2, 2), stack, 1, 2, torch.device("cpu"),
-                                           episode_steps, writers=writers)
+    buffer = pixels.FrameStackReplayBuffer(
+        capacity, (channels, 2, 2), stack, 1, 2, torch.device("cpu"), episode_steps, writers=writers
+    )
     naive = []  # (obs, next_obs) of every transition, in the order added
 
     def record(env_ids, obs, next_obs, *rest):
@@ -116,8 +129,7 @@ def test_frame_ring_matches_a_naive_buffer_with_the_population_writing_side_by_s
         positions = [(buffer.ptr - len(live) + k) % capacity for k in range(len(live))]
         got_obs = buffer.stacked(buffer.obs_frames[positions]).numpy()
         got_next = buffer.stacked(buffer.next_obs_frames[positions]).numpy()
-        wrong = sum(not (np.array_equal(o, got_obs[k]) and np.array_equal(n, got_next[k]))
-                    for k, (o, n) in enumerate(live))
+        wrong = sum(not (np.array_equal(o, got_obs[k]) and np.array_equal(n, got_next[k])) for k, (o, n) in enumerate(live))
         assert wrong == 0, f"generation {generation}: {wrong} of {len(live)} live transitions have wrong frames"
     assert len(naive) > 3 * capacity
 
@@ -137,8 +149,11 @@ def test_a_dmc_step_with_discount_0_is_terminal_and_a_time_out_is_not():
 def test_a_task_without_a_time_limit_is_cut_at_1000_physics_steps(monkeypatch):
     suite = pixels.import_suite()
     load = suite.load
-    monkeypatch.setattr(suite, "load", lambda domain, task, task_kwargs: load(
-        domain, task, task_kwargs={**task_kwargs, "time_limit": float("inf")}))
+    monkeypatch.setattr(
+        suite,
+        "load",
+        lambda domain, task, task_kwargs: load(domain, task, task_kwargs={**task_kwargs, "time_limit": float("inf")}),
+    )
     env = pixels.DMCPixels("cartpole-swingup", seed=0, action_repeat=8, size=16, fast_render=True)
     assert env.env._step_limit == float("inf") and env.episode_steps == 125
     env.reset()
@@ -172,8 +187,7 @@ def test_action_repeat_sums_rewards_and_renders_once_per_agent_step():
 
 
 def tiny_learner(**overrides):
-    args = pixels.Args(**{**dict(num_q=2, critic_hidden=16, critic_layers=1, actor_hidden=16, feature_dim=4),
-                          **overrides})
+    args = pixels.Args(**{**dict(num_q=2, critic_hidden=16, critic_layers=1, actor_hidden=16, feature_dim=4), **overrides})
     buffer = pixels.FrameStackReplayBuffer(10, (3, 16, 16), 1, 2, 15, torch.device("cpu"), 100)
     return pixels.EnsembleDrQ((3, 16, 16), 2, -np.ones(2), np.ones(2), args, buffer, torch.device("cpu"))
 
@@ -197,9 +211,15 @@ def test_the_pixel_temperature_steps_on_its_own_loss_and_the_actor_on_its_own():
     assert all(p.grad is None for p in drq.critic.parameters())  # critic and encoder are only read
 
 
-@pytest.mark.parametrize("overrides, takes_min", [(dict(backup="min"), True), (dict(backup="tv"), False),
-                                                  (dict(backup="min", actor_q="mean"), False),
-                                                  (dict(backup="tv", actor_q="min"), True)])
+@pytest.mark.parametrize(
+    "overrides, takes_min",
+    [
+        (dict(backup="min"), True),
+        (dict(backup="tv"), False),
+        (dict(backup="min", actor_q="mean"), False),
+        (dict(backup="tv", actor_q="min"), True),
+    ],
+)
 def test_drq_mode_actor_maximises_the_min_of_the_heads_and_erltd_their_mean(overrides, takes_min):
     """With head 0 lifted by 6 over head 1, min_k Q = Q_1 and mean_k Q = Q_1 + 3: the loss tells which one the
     actor maximises (DrQ: the min of its two heads, for --backup min; the authors' ERL-TD: the mean)."""
@@ -242,8 +262,9 @@ def test_the_target_averages_the_bellman_targets_of_every_shift_of_the_next_obse
     with torch.no_grad():
         q_next, log_prob = learner.target_values(next_obs)
     assert q_next.shape == (3, 2, 8) and log_prob.shape == (3, 8)
-    per_shift = [rewards + learner.args.gamma * (1 - terminated) * (q.min(0).values - alpha * lp)
-                 for q, lp in zip(q_next, log_prob)]
+    per_shift = [
+        rewards + learner.args.gamma * (1 - terminated) * (q.min(0).values - alpha * lp) for q, lp in zip(q_next, log_prob)
+    ]
     seen = []
     critic_loss = learner.critic_loss
     learner.critic_loss = lambda o, a, target: seen.append(target) or critic_loss(o, a, target)
@@ -266,7 +287,7 @@ def test_drq_initialisation_is_orthogonal_with_zero_biases_and_delta_orthogonal_
     for module in (learner.critic, learner.actor):
         for name, m in module.named_modules():
             if isinstance(m, (pixels.EnsembleLinear, torch.nn.Linear)):
-                for weight in (m.weight if isinstance(m, pixels.EnsembleLinear) else [m.weight]):
+                for weight in m.weight if isinstance(m, pixels.EnsembleLinear) else [m.weight]:
                     small = weight if weight.shape[0] <= weight.shape[1] else weight.T
                     assert torch.allclose(small @ small.T, torch.eye(len(small)), atol=1e-4), name
                 assert m.bias.abs().sum() == 0, name
@@ -284,17 +305,45 @@ def test_distillation_encodes_one_batch_per_step_for_all_students_and_no_next_ob
     population = pixels.Actor(5, 8, 1, 16, [-1.0], [1.0], feature_dim=4)
     rl_actor = pixels.Actor(1, 8, 1, 16, [-1.0], [1.0], feature_dim=4)
     encode = lambda obs: obs.float().flatten(1)[:, :8] / 255
-    first, last = pixels.distill(population, [1, 2, 3, 4], np.zeros(4, dtype=bool), 0, rl_actor, buffer,
-                                 pixels.PerMemberAdam(population.parameters(), 1e-3), 3, 16, encode)
+    first, last = pixels.distill(
+        population,
+        [1, 2, 3, 4],
+        np.zeros(4, dtype=bool),
+        0,
+        rl_actor,
+        buffer,
+        pixels.PerMemberAdam(population.parameters(), 1e-3),
+        3,
+        16,
+        encode,
+    )
     assert encoded == [16] * 4  # steps + 1 batches of 16 observations, shared by the 4 students
     assert first.shape == (4,) and (population.fc1.weight.grad[1:].abs().sum((1, 2)) > 0).all()
 
 
 def tiny_args(**overrides):
-    base = dict(env_id="cartpole-swingup", total_timesteps=2400, learning_starts=800, image_size=48, batch_size=8,
-                buffer_size=1000, actor_hidden=16, critic_hidden=16, feature_dim=8, num_q=3, pop_size=2,
-                distill_steps=1, distill_batch_size=4, eval_freq=0, eval_episodes=1, print_freq=0, fast_render=True,
-                threads=2, cuda=False, log_dir=os.path.join(ROOT, "runs", "tests"))
+    base = dict(
+        env_id="cartpole-swingup",
+        total_timesteps=2400,
+        learning_starts=800,
+        image_size=48,
+        batch_size=8,
+        buffer_size=1000,
+        actor_hidden=16,
+        critic_hidden=16,
+        feature_dim=8,
+        num_q=3,
+        pop_size=2,
+        distill_steps=1,
+        distill_batch_size=4,
+        eval_freq=0,
+        eval_episodes=1,
+        print_freq=0,
+        fast_render=True,
+        threads=2,
+        cuda=False,
+        log_dir=os.path.join(ROOT, "runs", "tests"),
+    )
     base.update(overrides)
     return pixels.Args(**base)
 
@@ -312,6 +361,7 @@ def test_smoke_run_with_population_counts_env_frames(tmp_path, monkeypatch):
     evaluation = pixels.main(pixels.Args(evaluate_checkpoint=path, eval_episodes=1, fast_render=True))
     assert set(evaluation) == {"rl_return", "elite_return"} and all(np.isfinite(list(evaluation.values())))
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
     events = EventAccumulator(os.path.dirname(path))
     events.Reload()
     bias = [e.step for e in events.Scalars("q/bias")]
@@ -324,12 +374,26 @@ def test_track_keeps_the_pixel_scalars_in_an_offline_wandb_run(tmp_path, monkeyp
     pytest.importorskip("wandb")
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_SILENT", "true")
-    s = pixels.main(tiny_args(track=True, log_dir=str(tmp_path), pop_size=0, num_q=2, backup="min",
-                              total_timesteps=1200, eval_freq=1000, bias_eval_freq=0))
+    s = pixels.main(
+        tiny_args(
+            track=True,
+            log_dir=str(tmp_path),
+            pop_size=0,
+            num_q=2,
+            backup="min",
+            total_timesteps=1200,
+            eval_freq=1000,
+            bias_eval_freq=0,
+        )
+    )
     records = glob.glob(str(tmp_path / s["run_name"] / "wandb" / "offline-run-*" / "run-*.wandb"))
     assert len(records) == 1 and b"eval/return" in open(records[0], "rb").read()
-    assert_one_line_error("erltd_drq_pixels.py", ["--track", "--total-timesteps", "10"], "--track needs wandb",
-                          PYTHONPATH=os.path.join(ROOT, "tests", "no_wandb"))
+    assert_one_line_error(
+        "erltd_drq_pixels.py",
+        ["--track", "--total-timesteps", "10"],
+        "--track needs wandb",
+        PYTHONPATH=os.path.join(ROOT, "tests", "no_wandb"),
+    )
 
 
 def test_smoke_run_plain_drq_is_deterministic():
@@ -338,38 +402,81 @@ def test_smoke_run_plain_drq_is_deterministic():
     assert runs[0]["eval_history"] == runs[1]["eval_history"]
 
 
-@pytest.mark.parametrize("flags, message", [
-    (["--env-id", "nosuch-swingup"], "unknown DMC domain 'nosuch'"),
-    (["--env-id", "cartpole-fly"], "tasks: balance, balance_sparse"),
-    (["--num-q", "1"], "--backup tv needs an ensemble"),
-    (["--pop-size", "1"], "leaves no student"),
-    (["--batch-size", "0"], "--batch-size is 0"),
-])
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--env-id", "nosuch-swingup"], "unknown DMC domain 'nosuch'"),
+        (["--env-id", "cartpole-fly"], "tasks: balance, balance_sparse"),
+        (["--num-q", "1"], "--backup tv needs an ensemble"),
+        (["--pop-size", "1"], "leaves no student"),
+        (["--batch-size", "0"], "--batch-size is 0"),
+    ],
+)
 def test_bad_input_exits_with_one_line(flags, message):
     assert_one_line_error("erltd_drq_pixels.py", flags, message, MUJOCO_GL="egl")
 
 
 def test_unusable_opengl_says_what_to_install_or_set():
-    assert_one_line_error("erltd_drq_pixels.py", ["--total-timesteps", "100"], "set MUJOCO_GL=egl or osmesa",
-                          MUJOCO_GL="nonsense")
+    assert_one_line_error(
+        "erltd_drq_pixels.py", ["--total-timesteps", "100"], "set MUJOCO_GL=egl or osmesa", MUJOCO_GL="nonsense"
+    )
 
 
 # ---------------------------------------------------------------- long runs: checkpoints, resume, signals, NaN guard
 PIXEL_SCRIPT = os.path.join(ROOT, "erltd_drq_pixels.py")
-TINY_PIXEL_FLAGS = ["--env-id", "cartpole-swingup", "--total-timesteps", "2400", "--learning-starts", "800",
-                    "--image-size", "48", "--batch-size", "8", "--buffer-size", "1000", "--actor-hidden", "16",
-                    "--critic-hidden", "16", "--feature-dim", "8", "--num-q", "3", "--pop-size", "2",
-                    "--distill-steps", "1", "--distill-batch-size", "4", "--eval-freq", "800", "--eval-episodes", "1",
-                    "--print-freq", "0", "--fast-render", "--threads", "1", "--no-cuda", "--save-model"]
+TINY_PIXEL_FLAGS = [
+    "--env-id",
+    "cartpole-swingup",
+    "--total-timesteps",
+    "2400",
+    "--learning-starts",
+    "800",
+    "--image-size",
+    "48",
+    "--batch-size",
+    "8",
+    "--buffer-size",
+    "1000",
+    "--actor-hidden",
+    "16",
+    "--critic-hidden",
+    "16",
+    "--feature-dim",
+    "8",
+    "--num-q",
+    "3",
+    "--pop-size",
+    "2",
+    "--distill-steps",
+    "1",
+    "--distill-batch-size",
+    "4",
+    "--eval-freq",
+    "800",
+    "--eval-episodes",
+    "1",
+    "--print-freq",
+    "0",
+    "--fast-render",
+    "--threads",
+    "1",
+    "--no-cuda",
+    "--save-model",
+]
 
 
 def pixel_script(*flags):
-    return subprocess.Popen([sys.executable, "-W", "ignore", PIXEL_SCRIPT, *flags], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    return subprocess.Popen(
+        [sys.executable, "-W", "ignore", PIXEL_SCRIPT, *flags],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
 
 
 def summary_line(stdout):
-    return json.loads(next(l for l in stdout.splitlines() if l.startswith("summary "))[len("summary "):])
+    return json.loads(next(l for l in stdout.splitlines() if l.startswith("summary "))[len("summary ") :])
 
 
 def test_a_pixel_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_as_the_uninterrupted_run(tmp_path):
@@ -397,8 +504,17 @@ def test_a_pixel_run_killed_after_its_first_checkpoint_and_resumed_ends_bitwise_
 
 def test_sigterm_checkpoints_a_pixel_run_in_one_line(tmp_path):
     """Resuming is the exactness test's; here the signal path: checkpoint, one line, exit 143."""
-    proc = pixel_script(*TINY_PIXEL_FLAGS, "--total-timesteps", "200000", "--checkpoint-freq", "0", "--eval-freq",
-                        "0", "--log-dir", str(tmp_path))
+    proc = pixel_script(
+        *TINY_PIXEL_FLAGS,
+        "--total-timesteps",
+        "200000",
+        "--checkpoint-freq",
+        "0",
+        "--eval-freq",
+        "0",
+        "--log-dir",
+        str(tmp_path),
+    )
     while not glob.glob(str(tmp_path / "*" / "events.*")):
         time.sleep(0.05)
     time.sleep(3)
@@ -420,10 +536,15 @@ def test_non_finite_pixel_losses_stop_the_run_in_one_line(tmp_path):
     assert "losses/" in lines[0] and "by frame" in lines[0] and "summary " not in out
 
 
-@pytest.mark.parametrize("kind, message", [("empty", "is not a readable checkpoint"),
-                                           ("garbage", "is not a readable checkpoint"),
-                                           ("state", "is a checkpoint of erltd_continuous.py"),
-                                           ("foreign", "is not a checkpoint of erltd_drq_pixels.py")])
+@pytest.mark.parametrize(
+    "kind, message",
+    [
+        ("empty", "is not a readable checkpoint"),
+        ("garbage", "is not a readable checkpoint"),
+        ("state", "is a checkpoint of erltd_continuous.py"),
+        ("foreign", "is not a checkpoint of erltd_drq_pixels.py"),
+    ],
+)
 def test_pixel_checkpoint_errors_are_one_line(tmp_path, kind, message):
     path = tmp_path / "checkpoint.pt"
     if kind == "empty":

@@ -1,10 +1,10 @@
 """benchmark/gpu_check.py on this CPU machine: its dry run (the wheel list, the commands, the correctness step CPU
 against CPU), and that its checks fail when what they check is wrong."""
+
 import json
 import os
 import sys
 
-import pytest
 import torch
 
 from conftest import ROOT
@@ -52,8 +52,12 @@ def test_random_draws_inside_the_context_are_the_cpu_generators_whatever_the_dev
     plain = [torch.randn(4), torch.randint(0, 9, (5,)), torch.randperm(6), torch.randn_like(torch.zeros(2))]
     torch.manual_seed(3)
     with gpu_check.RandomOnCPU():
-        drawn = [torch.randn(4, device="cpu"), torch.randint(0, 9, (5,), device="cpu"), torch.randperm(6),
-                 torch.randn_like(torch.zeros(2))]
+        drawn = [
+            torch.randn(4, device="cpu"),
+            torch.randint(0, 9, (5,), device="cpu"),
+            torch.randperm(6),
+            torch.randn_like(torch.zeros(2)),
+        ]
     assert all(torch.equal(a, b) for a, b in zip(plain, drawn))
 
 

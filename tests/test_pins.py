@@ -1,5 +1,6 @@
 """The pinned set (requirements.txt, benchmark/requirements.txt, torch in .ci/run and the README) is what is installed:
 results were made with these versions, and a run on others says so here first."""
+
 import os
 import re
 from importlib import metadata
@@ -23,10 +24,11 @@ def installed(name):
 def test_every_pinned_package_is_installed_at_its_pin():
     listed = pins("requirements.txt") + pins("benchmark/requirements.txt")
     assert len(listed) > 80 and not any(name.lower() == "torch" for name, _ in listed)  # torch: installed first
-    wrong = [f"{name}=={version} (installed: {installed(name)})" for name, version in listed
-             if installed(name) != version]
-    assert not wrong, ("installed versions differ from the pins; install with the README's commands, or read "
-                       "'Looser versions' there: " + ", ".join(wrong))
+    wrong = [f"{name}=={version} (installed: {installed(name)})" for name, version in listed if installed(name) != version]
+    assert not wrong, (
+        "installed versions differ from the pins; install with the README's commands, or read "
+        "'Looser versions' there: " + ", ".join(wrong)
+    )
 
 
 def test_torch_is_the_version_that_ci_and_the_readme_install_first():
@@ -45,7 +47,9 @@ def test_drq_codes_venv_is_pinned_with_our_physics_and_renderer():
         lines = [line.strip() for line in f if line.strip() and not line.startswith("#")]
     theirs, ours = dict(pins("benchmark/drq-requirements.txt")), dict(pins("requirements.txt"))
     assert len(theirs) == len(lines) > 40 and "torch" not in theirs  # every line pinned; torch installed first
-    differ = [f"{name}: {theirs.get(name)} against ours {ours[name]}"
-              for name in ("dm_control", "mujoco", "mujoco-core", "gymnasium", "numpy", "labmaze")
-              if theirs.get(name) != ours[name]]
+    differ = [
+        f"{name}: {theirs.get(name)} against ours {ours[name]}"
+        for name in ("dm_control", "mujoco", "mujoco-core", "gymnasium", "numpy", "labmaze")
+        if theirs.get(name) != ours[name]
+    ]
     assert not differ, "DrQ's venv and ours differ in " + ", ".join(differ)

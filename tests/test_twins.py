@@ -3,6 +3,7 @@ same in both once the learner's and the buffer's names are mapped (drq -> sac, E
 FrameStackReplayBuffer -> ReplayBuffer) and docstrings, strings and annotations are set aside; the exceptions are
 the allow-list below, each with its reason. Change a shared definition in one script and this fails until the other
 follows or the allow-list says why not."""
+
 import ast
 import os
 
@@ -12,18 +13,38 @@ RENAMED = {"drq": "sac", "EnsembleDrQ": "EnsembleSAC", "FrameStackReplayBuffer":
 
 INTENDED = {
     # pixels: the actors and critics sit on the conv encoder's features (an embedding each, DrQ's heads)
-    "Actor.__init__", "Actor.forward", "Actor.sample", "Actor.deterministic_action", "Actor.weight_matrices",
-    "EnsembleCritic.__init__", "EnsembleCritic.forward",
+    "Actor.__init__",
+    "Actor.forward",
+    "Actor.sample",
+    "Actor.deterministic_action",
+    "Actor.weight_matrices",
+    "EnsembleCritic.__init__",
+    "EnsembleCritic.forward",
     # pixels: every policy, rollout and distillation step encodes the frames first (`encode`)
-    "actor_policy", "evaluate", "play_episodes", "distill", "run_generation", "q_bias",
+    "actor_policy",
+    "evaluate",
+    "play_episodes",
+    "distill",
+    "run_generation",
+    "q_bias",
     # the environment: gymnasium MuJoCo from state against DMC from pixels (action repeat, frame stack, GL)
-    "make_env", "start_run", "random_states", "set_random_states", "evaluate_checkpoint", "load_checkpoint",
-    "model_state", "main",
+    "make_env",
+    "start_run",
+    "random_states",
+    "set_random_states",
+    "evaluate_checkpoint",
+    "load_checkpoint",
+    "model_state",
+    "main",
     # what is saved: the frame ring's filled frames beside the transitions
     "FILLED_ROWS",
     # the machinery around the pixel loop: action repeat, buffer bytes, the Q-bias env's longer episodes
-    "RunMachinery.__init__", "RunMachinery.evaluate_and_report", "RunMachinery.finish",
-    "RunMachinery.generation_boundary", "RunMachinery.models", "RunMachinery.save",
+    "RunMachinery.__init__",
+    "RunMachinery.evaluate_and_report",
+    "RunMachinery.finish",
+    "RunMachinery.generation_boundary",
+    "RunMachinery.models",
+    "RunMachinery.save",
     # each script's own flags' ranges (test_the_twins_share_their_numeric_ranges compares the shared ones)
     "NUMERIC_RANGES",
 }
