@@ -1341,7 +1341,7 @@ class VideoRecorder:
 
 
 # ---- checkpoints: models, training state, resume
-SCRIPT = "erltd_drq_pixels.py"
+SCRIPT = os.path.basename(__file__)  # the running file's own name: a copy saved as my_variant.py checkpoints as itself
 RESUME_SAFE_FLAGS = (
     "total_timesteps",
     "threads",
@@ -1918,15 +1918,17 @@ class RunMachinery:
         bias_tail = math.ceil(math.log(0.01) / math.log(args.gamma)) if 0 < args.gamma < 1 else 0  # gamma^tail = 1%
         self.bias_env = make_env(args, args.seed + 20_000, extra_agent_steps=bias_tail) if args.bias_eval_freq else None
         self.all_envs = [env, *pop_envs, *eval_envs] + ([self.bias_env] if self.bias_env else [])
-        if run.ckpt is not None:  # --resume: every piece of the training state as it was at the checkpoint
+        resumed = run.ckpt is not None
+        if resumed:  # --resume: every piece of the training state as it was at the checkpoint
             self.restore(run.ckpt)
+            run.ckpt = None  # restored: the loaded copy (its replay buffer, gigabytes on pixels) is freed now
             print(f"resumed {run.name} at frame {state.frames}", flush=True)
         os.makedirs(run.dir, exist_ok=True)
-        record_provenance(run.dir, device, state.frames if run.ckpt is not None else None)
+        record_provenance(run.dir, device, state.frames if resumed else None)
         self.tracking = start_tracking(args, run.name, run.dir)
         # a resume drops what the stopped process logged after its checkpoint (steps past its frame), no more
-        self.writer = SummaryWriter(run.dir, purge_step=state.frames + 1 if run.ckpt is not None else None)
-        if run.ckpt is None:
+        self.writer = SummaryWriter(run.dir, purge_step=state.frames + 1 if resumed else None)
+        if not resumed:
             self.writer.add_text(
                 "hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items())
             )
@@ -2018,7 +2020,7 @@ class RunMachinery:
         self.state.checkpoint_frame = self.state.frames
         self.save()
         print(
-            f"interrupted at frame {self.state.frames}; resume with: python {SCRIPT} --resume {self.run.dir}",
+            f"interrupted at frame {self.state.frames}; resume with: python {os.path.relpath(__file__)} --resume {self.run.dir}",
             file=sys.stderr,
             flush=True,
         )

@@ -1728,3 +1728,39 @@ def test_redqs_critic_subset_is_drawn_anew_at_random_at_every_update(script):
     assert len(subsets) == 60 and all(len(set(s)) == 2 and set(s) <= set(range(10)) for s in subsets)
     assert len(set(subsets)) >= 20  # 45 pairs: 60 independent draws hit about 33 of them; a fixed pair hits 1
     assert sum(a != b for a, b in zip(subsets, subsets[1:])) >= 50  # and consecutive updates differ
+
+
+def assert_the_loaded_checkpoint_is_freed_once_restored(script, first, resume_with, tmp_path, monkeypatch):
+    """Run `first` to a checkpoint, resume it, and look at the end of the resumed run whether the loaded
+    checkpoint's largest replay-buffer tensor is still alive anywhere (Run.ckpt, a local, a cache)."""
+    import gc
+    import weakref
+
+    script.main(first)
+    [run_dir] = glob.glob(str(tmp_path / "*"))
+    loaded, read = [], script.read_checkpoint
+
+    def read_and_watch(path, flag):
+        ckpt = read(path, flag)
+        buffer = ckpt["training_state"]["buffer"]
+        largest = max((v for v in buffer.values() if isinstance(v, torch.Tensor)), key=torch.Tensor.numel)
+        loaded.append(weakref.ref(largest))
+        return ckpt
+
+    alive, finish = [], script.RunMachinery.finish
+
+    def finish_and_look(self):
+        gc.collect()
+        alive.append(loaded[0]() is not None)
+        return finish(self)
+
+    monkeypatch.setattr(script, "read_checkpoint", read_and_watch)
+    monkeypatch.setattr(script.RunMachinery, "finish", finish_and_look)
+    summary = script.main(resume_with(run_dir))
+    assert loaded and alive == [False] and summary["frames"] > first.total_timesteps
+
+
+def test_a_resumed_run_frees_the_checkpoint_it_loaded_once_restored(tmp_path, monkeypatch):
+    first = tiny_args(log_dir=str(tmp_path), total_timesteps=800, eval_freq=0, bias_eval_freq=0, checkpoint_freq=800)
+    resume_with = lambda run_dir: erl.Args(resume=run_dir, total_timesteps=1000, cuda=False)
+    assert_the_loaded_checkpoint_is_freed_once_restored(erl, first, resume_with, tmp_path, monkeypatch)

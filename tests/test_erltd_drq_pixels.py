@@ -556,3 +556,11 @@ def test_pixel_checkpoint_errors_are_one_line(tmp_path, kind, message):
     else:
         torch.save({"weights": torch.randn(3)}, path)
     assert_one_line_error("erltd_drq_pixels.py", ["--resume", str(path)], message)
+
+
+def test_a_resumed_pixel_run_frees_the_checkpoint_it_loaded_once_restored(tmp_path, monkeypatch):
+    from test_erltd_continuous import assert_the_loaded_checkpoint_is_freed_once_restored
+
+    first = tiny_args(log_dir=str(tmp_path), total_timesteps=1200, checkpoint_freq=1200)
+    resume_with = lambda run_dir: pixels.Args(resume=run_dir, total_timesteps=1600, cuda=False)
+    assert_the_loaded_checkpoint_is_freed_once_restored(pixels, first, resume_with, tmp_path, monkeypatch)
