@@ -872,6 +872,7 @@ def main(args: Args) -> dict:
     env = make_env(args.env_id, args.seed)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     low, high = env.action_space.low, env.action_space.high
+    check_memory(*memory_needed(args, obs_dim, act_dim), device)  # a size that cannot fit: one line, here
     pop_envs = [make_env(args.env_id, args.seed + 1 + i) for i in range(args.pop_size)]
     eval_envs = [
         make_env(args.env_id, args.seed + 10_000 + j, run.video_dir if j == 0 else None) for j in range(args.eval_episodes)
@@ -1019,6 +1020,62 @@ def validate_args(args: Args) -> None:
             f"--pop-size {args.pop_size} with --num-elites {args.num_elites} leaves no student for --mutation "
             f"{args.mutation}: use --pop-size {args.num_elites + 1} or more, or --pop-size 0 for plain SAC"
         )
+
+
+ENV_BYTES = 1_200_000  # one gymnasium MuJoCo env in host memory (Ant-v4 measured at 1.15 MB resident)
+
+
+def memory_needed(args: Args, obs_dim: int, act_dim: int) -> tuple:
+    """A lower bound on the run's largest allocations, before any is made: (bytes on the learner's device, bytes in
+    host memory), each dict keyed by the flags that set the size. float32 tensors; activations at one float a unit
+    (the pixel script's update at batch 512 measured 1.4: peak RSS against batch 32)."""
+    k, hidden, layers = args.num_q, args.critic_hidden, args.critic_layers
+    critic = k * ((obs_dim + act_dim) * hidden + (layers - 1) * hidden * hidden + (3 * layers + 1) * hidden + 1)
+    actor = obs_dim * args.actor_hidden + args.actor_hidden**2 + 2 * args.actor_hidden * (act_dim + 1)
+    transition = 4 * (2 * obs_dim + act_dim + 2 + args.sigma_history_len) + 8  # its sigma ring and count included
+    critics = 5 * 4 * critic  # weights, targets, gradients and Adam's two moments
+    actors = 4 * actor * (5 + 4 * args.pop_size)  # the RL actor's 4 copies, its target's 1, each member's 4
+    update = 4 * args.batch_size * (k * hidden * layers + 2 * args.actor_hidden)
+    distillation = 4 * args.distill_batch_size * args.pop_size * args.actor_hidden
+    on_device = {
+        "--buffer-size, --sigma-history-len (the replay buffer)": args.buffer_size * transition,
+        "--num-q, --critic-hidden, --critic-layers (the critics)": critics,
+        "--actor-hidden, --pop-size (the actors)": actors,
+        "--batch-size, --num-q, --critic-hidden, --critic-layers (one update's activations)": update,
+        "--distill-batch-size, --pop-size, --actor-hidden (one distillation step)": distillation,
+        "--tournament-size (one tournament's draws)": 8 * args.tournament_size,
+    }
+    in_host = {"--pop-size, --eval-episodes (the environments)": ENV_BYTES * (2 + args.pop_size + args.eval_episodes)}
+    return on_device, in_host
+
+
+def available_memory(device) -> Optional[int]:
+    """Bytes free for new allocations: the GPU's for a CUDA device, else the machine's (MemAvailable); None if unknown."""
+    if torch.device(device).type == "cuda":
+        return torch.cuda.mem_get_info(device)[0]
+    try:
+        with open("/proc/meminfo") as f:
+            return next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
+    except (OSError, StopIteration):
+        return None  # not Linux: nothing to compare with
+
+
+def check_memory(on_device: dict, in_host: dict, device) -> None:
+    """A run whose buffer, networks or environments cannot fit ends here in one line, before anything is built (SB3
+    warns for its replay buffer alone); the check is a lower bound, so a run it lets through may still be too big."""
+    device = torch.device(device)
+    pools = [(on_device, device), (in_host, torch.device("cpu"))]
+    if device.type == "cpu":
+        pools = [({**on_device, **in_host}, device)]
+    for needed, where in pools:
+        total = sum(needed.values())
+        available = available_memory(where)
+        if available is not None and total > available:
+            flags, largest = max(needed.items(), key=lambda item: item[1])
+            fail(
+                f"this run needs at least {total / 2**30:,.1f} GiB of {where.type} memory and {available / 2**30:,.1f} GiB "
+                f"is available; most of it is {flags}: {largest / 2**30:,.1f} GiB, lower it"
+            )
 
 
 def fail(message: str) -> None:

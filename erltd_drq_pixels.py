@@ -1069,6 +1069,7 @@ def main(args: Args) -> dict:
     obs_shape, act_dim = env.reset()[0].shape, env.action_low.shape[0]
     low, high = env.action_low, env.action_high
     learning_starts = 1000 * repeat if args.learning_starts < 0 else args.learning_starts  # DrQ: 1000 agent steps
+    check_memory(*memory_needed(args, act_dim, env.episode_steps), device)  # a size that cannot fit: one line, here
     pop_envs = [make_env(args, args.seed + 1 + i) for i in range(args.pop_size)]
     eval_envs = [make_env(args, args.seed + 10_000 + j, run.video_dir if j == 0 else None) for j in range(args.eval_episodes)]
 
@@ -1248,6 +1249,70 @@ def validate_args(args: Args) -> None:
             f"--pop-size {args.pop_size} with --num-elites {args.num_elites} leaves no student for --mutation "
             f"{args.mutation}: use --pop-size {args.num_elites + 1} or more, or --pop-size 0 for plain DrQ"
         )
+
+
+ENV_BYTES = 85_000_000  # one DMC task with its renderer in host memory (cartpole-swingup at 84 px measured at 85 MB)
+
+
+def memory_needed(args: Args, act_dim: int, episode_steps: int) -> tuple:
+    """A lower bound on the run's largest allocations, before any is made: (bytes on the learner's device, bytes in
+    host memory), each dict keyed by the flags that set the size. float32 tensors; activations at one float a unit
+    (the pixel script's update at batch 512 measured 1.4: peak RSS against batch 32)."""
+    k, hidden, layers, feature = args.num_q, args.critic_hidden, args.critic_layers, args.feature_dim
+    side = (args.image_size - 3) // 2 + 1  # the conv trunk's first map; the next three lose 2 pixels each
+    conv_units = 32 * sum((side - 2 * i) ** 2 for i in range(4))
+    encoder = 3 * args.frame_stack * 32 * 9 + 3 * 32 * 32 * 9 + 4 * 32 + (32 * (side - 6) ** 2 + 3) * feature  # and embedding
+    heads = k * ((feature + act_dim) * hidden + (layers - 1) * hidden * hidden + (layers + 1) * hidden + 1)
+    actor = (
+        32 * (side - 6) ** 2 * feature + feature * args.actor_hidden + args.actor_hidden**2 + 2 * args.actor_hidden * act_dim
+    )
+    frames = args.buffer_size + args.buffer_size // max(episode_steps, 1)  # FrameStackReplayBuffer's frame ring
+    transition = 16 * args.frame_stack + 4 * (act_dim + 2 + args.sigma_history_len) + 8
+    views = 1 + args.num_augmentations  # s and the shifts of s' through the trunk
+    networks = 5 * 4 * (encoder + heads)  # weights, targets, gradients and Adam's two moments
+    actors = 4 * actor * (5 + 4 * args.pop_size)  # the RL actor's 4 copies, its target's 1, each member's 4
+    update = 4 * args.batch_size * (views * conv_units + k * hidden * layers)
+    distillation = 4 * args.distill_batch_size * (conv_units + args.pop_size * args.actor_hidden)
+    on_device = {
+        "--buffer-size, --image-size (the frames)": frames * 3 * args.image_size**2,
+        "--buffer-size, --frame-stack, --sigma-history-len (the transitions)": args.buffer_size * transition,
+        "--feature-dim, --num-q, --critic-hidden, --critic-layers (encoder and critics)": networks,
+        "--actor-hidden, --feature-dim, --pop-size (the actors)": actors,
+        "--batch-size, --image-size, --num-augmentations, --num-q, --critic-hidden (one update's activations)": update,
+        "--distill-batch-size, --pop-size, --actor-hidden (one distillation step)": distillation,
+        "--tournament-size (one tournament's draws)": 8 * args.tournament_size,
+    }
+    in_host = {"--pop-size, --eval-episodes (the environments)": ENV_BYTES * (2 + args.pop_size + args.eval_episodes)}
+    return on_device, in_host
+
+
+def available_memory(device) -> Optional[int]:
+    """Bytes free for new allocations: the GPU's for a CUDA device, else the machine's (MemAvailable); None if unknown."""
+    if torch.device(device).type == "cuda":
+        return torch.cuda.mem_get_info(device)[0]
+    try:
+        with open("/proc/meminfo") as f:
+            return next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
+    except (OSError, StopIteration):
+        return None  # not Linux: nothing to compare with
+
+
+def check_memory(on_device: dict, in_host: dict, device) -> None:
+    """A run whose buffer, networks or environments cannot fit ends here in one line, before anything is built (SB3
+    warns for its replay buffer alone); the check is a lower bound, so a run it lets through may still be too big."""
+    device = torch.device(device)
+    pools = [(on_device, device), (in_host, torch.device("cpu"))]
+    if device.type == "cpu":
+        pools = [({**on_device, **in_host}, device)]
+    for needed, where in pools:
+        total = sum(needed.values())
+        available = available_memory(where)
+        if available is not None and total > available:
+            flags, largest = max(needed.items(), key=lambda item: item[1])
+            fail(
+                f"this run needs at least {total / 2**30:,.1f} GiB of {where.type} memory and {available / 2**30:,.1f} GiB "
+                f"is available; most of it is {flags}: {largest / 2**30:,.1f} GiB, lower it"
+            )
 
 
 def fail(message: str) -> None:

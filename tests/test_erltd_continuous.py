@@ -1487,6 +1487,100 @@ def test_the_twins_share_their_numeric_ranges():
     assert shared and all(erl.NUMERIC_RANGES[n] == pixels.NUMERIC_RANGES[n] for n in shared)
 
 
+# ---------------------------------------------------------------- a size that cannot fit: one line before anything is built
+DIMS = {erl: (11, 3), pixels: (1, 125)}  # Hopper-v4's observation and action; cartpole-swingup's action and episode
+SIZE_FLAGS = ["buffer_size", "sigma_history_len", "num_q", "critic_hidden", "critic_layers", "actor_hidden", "pop_size"]
+SIZE_FLAGS += ["batch_size", "distill_batch_size", "tournament_size", "eval_episodes"]
+PIXEL_SIZE_FLAGS = ["image_size", "frame_stack", "feature_dim", "num_augmentations"]
+TOO_BIG = [(erl, name) for name in SIZE_FLAGS] + [(pixels, name) for name in SIZE_FLAGS + PIXEL_SIZE_FLAGS]
+GiB = 2**30
+
+
+@pytest.mark.parametrize("script, name", TOO_BIG, ids=[f"{s.__name__.split('_')[-1]}-{n}" for s, n in TOO_BIG])
+def test_a_size_that_cannot_fit_is_one_line_naming_its_flag(script, name, monkeypatch):
+    monkeypatch.setattr(script, "available_memory", lambda device: 64 * GiB)
+    with pytest.raises(SystemExit) as stop:
+        script.check_memory(*script.memory_needed(script.Args(**{name: 10**12}), *DIMS[script]), "cpu")
+    message = str(stop.value.code)
+    assert "needs at least" in message and "64.0 GiB is available" in message and "\n" not in message
+    assert f"--{name.replace('_', '-')}" in message.split("most of it is")[1], message
+
+
+@BOTH
+def test_the_default_sizes_fit_a_machine_of_8_gib(script, monkeypatch):
+    monkeypatch.setattr(script, "available_memory", lambda device: 8 * GiB)
+    script.check_memory(*script.memory_needed(script.Args(), *DIMS[script]), "cpu")
+
+
+@BOTH
+def test_a_gpu_run_weighs_the_gpu_and_the_host_apart(script, monkeypatch):
+    free = {"cuda": 4 * GiB, "cpu": 6 * GiB}
+    monkeypatch.setattr(script, "available_memory", lambda device: free[torch.device(device).type])
+    on_gpu, in_host = script.memory_needed(
+        script.Args(buffer_size=1000, batch_size=32, eval_episodes=2, pop_size=2), *DIMS[script]
+    )
+    buffer = next(k for k in on_gpu if k.startswith("--buffer-size"))
+    envs = next(iter(in_host))
+    script.check_memory({**on_gpu, buffer: 3 * GiB}, {envs: 5 * GiB}, "cuda")  # each fits its own pool, not one
+    with pytest.raises(SystemExit, match="GiB of cuda memory and 4.0 GiB is available; most of it is --buffer-size"):
+        script.check_memory({**on_gpu, buffer: 5 * GiB}, in_host, "cuda")
+    with pytest.raises(SystemExit, match="GiB of cpu memory and 6.0 GiB is available; most of it is --pop-size"):
+        script.check_memory(on_gpu, {envs: 7 * GiB}, "cuda")
+    with pytest.raises(SystemExit, match="GiB of cpu memory and 6.0 GiB is available; most of it is --pop-size"):
+        script.check_memory({**on_gpu, buffer: 3 * GiB}, {envs: 5 * GiB}, "cpu")  # a CPU run has one pool
+
+
+@BOTH
+def test_the_estimate_is_a_lower_bound_of_the_real_buffer_and_critics(script):
+    """The buffer is counted to within the pixel ring's margin, the critics (and DrQ's encoder) exactly, weights x 5:
+    themselves, their targets, gradients and Adam's two moments; an estimate above what is built would refuse runs
+    that fit."""
+    sizes = dict(buffer_size=3000, sigma_history_len=7, num_q=3, critic_hidden=24, critic_layers=3, frame_stack=2)
+    if script is erl:
+        sizes.pop("frame_stack")
+    args, dims = script.Args(**sizes), DIMS[script]
+    on_device, _ = script.memory_needed(args, *dims)
+    if script is erl:
+        buffer = erl.ReplayBuffer(args.buffer_size, dims[0], dims[1], args.sigma_history_len, "cpu")
+        critic = erl.EnsembleCritic(args.num_q, dims[0], dims[1], args.critic_hidden, args.critic_layers)
+        estimated_buffer = on_device["--buffer-size, --sigma-history-len (the replay buffer)"]
+        estimated_critics = on_device["--num-q, --critic-hidden, --critic-layers (the critics)"]
+    else:
+        shape = (3 * args.frame_stack, args.image_size, args.image_size)
+        frame = (3, args.image_size, args.image_size)
+        buffer = pixels.FrameStackReplayBuffer(
+            args.buffer_size, frame, args.frame_stack, dims[0], args.sigma_history_len, "cpu", dims[1]
+        )
+        critic = pixels.EnsembleCritic(args.num_q, shape, dims[0], args.critic_hidden, args.critic_layers, args.feature_dim)
+        estimated_buffer = sum(v for k, v in on_device.items() if k.startswith("--buffer-size"))
+        estimated_critics = on_device["--feature-dim, --num-q, --critic-hidden, --critic-layers (encoder and critics)"]
+    built = sum(t.numel() * t.element_size() for t in vars(buffer).values() if isinstance(t, torch.Tensor))
+    assert 0.98 * built <= estimated_buffer <= built
+    weights = sum(p.numel() for p in critic.parameters())
+    assert estimated_critics == 5 * 4 * weights
+
+
+@pytest.mark.parametrize(
+    "script_name, flag",
+    [
+        ("erltd_continuous.py", "--buffer-size"),
+        ("erltd_continuous.py", "--pop-size"),
+        ("erltd_drq_pixels.py", "--buffer-size"),
+        ("erltd_drq_pixels.py", "--eval-episodes"),
+    ],
+)
+def test_a_run_too_big_for_the_machine_ends_in_one_line(tmp_path, script_name, flag):
+    result = subprocess.run(
+        [sys.executable, "-W", "ignore", os.path.join(ROOT, script_name), flag, str(10**12), "--log-dir", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=dict(os.environ, MUJOCO_GL="egl"),
+    )
+    assert result.returncode == 1 and "Traceback" not in result.stderr
+    assert len(our_lines(result.stderr)) == 1 and f"{script_name}: error: this run needs at least" in result.stderr
+
+
 @pytest.mark.parametrize("script_name", ["erltd_continuous.py", "erltd_drq_pixels.py"])
 @pytest.mark.parametrize(
     "flags, message",

@@ -47,6 +47,9 @@ INTENDED = {
     "RunMachinery.save",
     # each script's own flags' ranges (test_the_twins_share_their_numeric_ranges compares the shared ones)
     "NUMERIC_RANGES",
+    # what a run needs in memory: MuJoCo state vectors and small envs against frames, a conv trunk and DMC renderers
+    "ENV_BYTES",
+    "memory_needed",
 }
 
 
