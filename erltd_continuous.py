@@ -1506,7 +1506,9 @@ def start_tracking(args: Args, run_name: str, run_dir: str):
 
 
 def finish_tracking(tracking, video_dir: Optional[str]) -> None:
-    """Upload the evaluation videos (--capture-video) and close the wandb run."""
+    """Upload the evaluation videos (--capture-video) and close the wandb run. wandb's service closes the run's record
+    file a moment later, and the process's exit waits for it (wandb's atexit hook): code that calls main() and reads
+    the offline record at once calls wandb.teardown() first."""
     if tracking is None:
         return
     import glob

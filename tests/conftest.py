@@ -105,3 +105,19 @@ def kill_after_the_first_checkpoint(proc, log_dir) -> str:
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     return os.path.dirname(found[0])
+
+
+def offline_wandb_record(run_dir):
+    """The bytes of the one offline wandb record under run_dir, once it is whole. wandb's run.finish() returns when
+    the service has handled the exit record, but it closes the record file later, when it drops the run's stream
+    (a one-way message): reading at once can find only the 7-byte header on a loaded machine. A script's exit tears
+    the service down and waits for it (wandb's atexit hook); the test does the same before it reads."""
+    import glob
+
+    import wandb
+
+    wandb.teardown()
+    records = glob.glob(os.path.join(run_dir, "wandb", "offline-run-*", "run-*.wandb"))
+    assert len(records) == 1, records
+    with open(records[0], "rb") as f:
+        return f.read()

@@ -25,6 +25,7 @@ from conftest import (
     assert_resumed_frames_per_second_are_its_own,
     assert_scalars_as_uninterrupted,
     kill_after_the_first_checkpoint,
+    offline_wandb_record,
 )
 
 # The parts of the method that both scripts implement meet one specification: each script, copied alone, must pass.
@@ -1054,9 +1055,7 @@ def test_track_keeps_the_scalars_in_an_offline_wandb_run(tmp_path, monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_SILENT", "true")
     s = erl.main(tiny_args(track=True, log_dir=str(tmp_path), total_timesteps=800, eval_freq=400))
-    records = glob.glob(str(tmp_path / s["run_name"] / "wandb" / "offline-run-*" / "run-*.wandb"))
-    assert len(records) == 1
-    data = open(records[0], "rb").read()
+    data = offline_wandb_record(str(tmp_path / s["run_name"]))
     for tag in (b"eval/return", b"losses/qf_loss", b"charts/episodic_return"):  # synced from TensorBoard
         assert tag in data, tag
 

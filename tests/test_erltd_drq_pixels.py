@@ -24,6 +24,7 @@ from conftest import (  # noqa: E402
     assert_resumed_frames_per_second_are_its_own,
     assert_scalars_as_uninterrupted,
     kill_after_the_first_checkpoint,
+    offline_wandb_record,
 )
 
 
@@ -386,8 +387,7 @@ def test_track_keeps_the_pixel_scalars_in_an_offline_wandb_run(tmp_path, monkeyp
             bias_eval_freq=0,
         )
     )
-    records = glob.glob(str(tmp_path / s["run_name"] / "wandb" / "offline-run-*" / "run-*.wandb"))
-    assert len(records) == 1 and b"eval/return" in open(records[0], "rb").read()
+    assert b"eval/return" in offline_wandb_record(str(tmp_path / s["run_name"]))
     assert_one_line_error(
         "erltd_drq_pixels.py",
         ["--track", "--total-timesteps", "10"],
