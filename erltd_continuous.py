@@ -288,6 +288,17 @@ class Actor(nn.Module):
         return [self.fc1.weight, self.fc2.weight, self.mean_head.weight, self.log_std_head.weight]
 
 
+def new_actor(n: int, obs_dim: int, act_dim: int, low, high, args: Args) -> Actor:
+    """n policies as the flags build them: the RL actor and its target (n = 1), the population (n = M)."""
+    return Actor(n, obs_dim, act_dim, args.actor_hidden, low, high, args.actor_log_std, args.tanh_correction)
+
+
+def new_critic(obs_dim: int, act_dim: int, args: Args) -> EnsembleCritic:
+    """The K critics as the flags build them."""
+    hidden, layers = args.critic_hidden, args.critic_layers
+    return EnsembleCritic(args.num_q, obs_dim, act_dim, hidden, layers, args.critic_norm, args.critic_activation)
+
+
 def action_noise(n: int, batch_size: int, act_dim: int, per: str, device) -> torch.Tensor:
     """z [n, batch, act_dim] for `Actor.sample`: one per sample, or one per member's batch (--noise-per batch)."""
     if per == "batch":
@@ -411,19 +422,30 @@ def bellman_target(reward, terminated, gamma, value_next, next_log_prob, alpha):
 
 
 # ---------------------------------------------------------------- SAC learner with the critic ensemble
+def update_schedule(update: int, in_episode: bool, args: Args) -> tuple:
+    """Alg. 1 l.20-22's delays: (actor-and-temperature steps, whether the targets move) at the `update`-th update.
+    - The actor is due every --policy-frequency updates (the authors' delay), and at every update of (e) with
+      --episode-actor-steps every-update.
+    - A due actor makes --policy-frequency steps with --policy-delay-compensation (CleanRL's SAC), else one.
+    - The targets move every --target-frequency updates, or whenever the actor is due where it is 0."""
+    actor_due = update % args.policy_frequency == 0 or (in_episode and args.episode_actor_steps == "every-update")
+    actor_steps = 0
+    if actor_due:
+        actor_steps = args.policy_frequency if args.policy_delay_compensation else 1
+    if args.target_frequency:
+        return actor_steps, update % args.target_frequency == 0
+    return actor_steps, actor_due
+
+
 class EnsembleSAC:
     """The RL side of ERL-TD (Alg. 1 l.12-22): SAC with K critics trained on the truncated-variance target."""
 
     def __init__(self, obs_dim, act_dim, action_low, action_high, args: Args, buffer: ReplayBuffer, device):
         self.args, self.buffer = args, buffer
-        new_actor = lambda: Actor(
-            1, obs_dim, act_dim, args.actor_hidden, action_low, action_high, args.actor_log_std, args.tanh_correction
-        )
-        new_critic = lambda: EnsembleCritic(
-            args.num_q, obs_dim, act_dim, args.critic_hidden, args.critic_layers, args.critic_norm, args.critic_activation
-        )
-        self.actor, self.actor_target = new_actor().to(device), new_actor().to(device)
-        self.critic, self.critic_target = new_critic().to(device), new_critic().to(device)
+        self.actor = new_actor(1, obs_dim, act_dim, action_low, action_high, args).to(device)
+        self.actor_target = new_actor(1, obs_dim, act_dim, action_low, action_high, args).to(device)
+        self.critic = new_critic(obs_dim, act_dim, args).to(device)
+        self.critic_target = new_critic(obs_dim, act_dim, args).to(device)
         self.actor_target.load_state_dict(self.actor.state_dict())
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.log_alpha = torch.tensor(math.log(args.alpha_init), device=device, requires_grad=True)
@@ -467,14 +489,10 @@ class EnsembleSAC:
         next_noise = action_noise(1, batch_size, self.act_dim, args.noise_per, obs.device)
         redq = torch.randperm(args.num_q, device=obs.device)[: args.redq_subset] if args.backup == "redq" else None
         stats = self.critic_step(obs, actions, rewards, next_obs, terminated, idx, next_noise, redq)
-        actor_due = self.num_updates % args.policy_frequency == 0 or (  # Alg. 1 l.20-21, delayed as the authors'
-            in_episode and args.episode_actor_steps == "every-update"
-        )
-        if actor_due:
-            for _ in range(args.policy_frequency if args.policy_delay_compensation else 1):
-                noise = action_noise(1, batch_size, self.act_dim, args.noise_per, obs.device)
-                stats.update(self.actor_and_alpha_step(obs, noise))
-        target_due = self.num_updates % args.target_frequency == 0 if args.target_frequency else actor_due
+        actor_steps, target_due = update_schedule(self.num_updates, in_episode, args)
+        for _ in range(actor_steps):  # Alg. 1 l.20-21
+            noise = action_noise(1, batch_size, self.act_dim, args.noise_per, obs.device)
+            stats.update(self.actor_and_alpha_step(obs, noise))
         if target_due:  # Alg. 1 l.22
             with torch.no_grad():
                 torch._foreach_lerp_(self.targets, self.online, args.tau)
@@ -882,9 +900,7 @@ def main(args: Args) -> dict:
     sac = EnsembleSAC(obs_dim, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
     population, distill_optimizer = None, None
     if args.pop_size:  # Alg. 1 l.4
-        population = Actor(
-            args.pop_size, obs_dim, act_dim, args.actor_hidden, low, high, args.actor_log_std, args.tanh_correction
-        ).to(device)
+        population = new_actor(args.pop_size, obs_dim, act_dim, low, high, args).to(device)
         distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
     rl_policy = actor_policy(sac.actor, device, deterministic=False)
     state = LoopState(
@@ -906,8 +922,10 @@ def main(args: Args) -> dict:
             gen = run_generation(
                 args, population, sac, buffer, distill_optimizer, pop_envs, rng, args.total_timesteps - state.frames, device
             )
-            state.elite, state.generation = gen.elites[0], state.generation + 1
-            state.frames, state.population_frames = state.frames + gen.frames, state.population_frames + gen.frames
+            state.elite = gen.elites[0]
+            state.generation += 1
+            state.frames += gen.frames
+            state.population_frames += gen.frames
             machinery.log_generation(gen)
             machinery.evaluate_and_report()
 
@@ -922,8 +940,10 @@ def main(args: Args) -> dict:
             next_obs, reward, terminated, truncated, _ = env.step(action)
             next_obs = next_obs.astype(np.float32)
             buffer.add(obs[None], next_obs[None], action[None], [reward], [terminated])  # truncated is not terminal
-            state.frames, state.rl_frames = state.frames + 1, state.rl_frames + 1
-            episode_return, episode_length = episode_return + float(reward), episode_length + 1
+            state.frames += 1
+            state.rl_frames += 1
+            episode_return += float(reward)
+            episode_length += 1
             machinery.evaluate_and_report()
             if state.frames >= args.learning_starts:
                 sac.update(args.batch_size, in_episode=True)
@@ -1190,8 +1210,8 @@ FILLED_ROWS = {"capacity": "size"}  # a buffer's preallocated rows: the field th
 def training_state(obj, owned: set, path: str) -> dict:
     """Every piece of training state that `obj`'s attributes hold, found by type, so that a field added to the
     learner, the buffer or the population is saved without an edit here: modules and optimisers (their state_dict),
-    tensors (a buffer's preallocated rows up to their filled count, FILLED_ROWS), numbers, strings, devices,
-    containers of them and generators. Left out: code (methods, functions), the run's Args, references to tensors
+    tensors (a buffer's preallocated rows up to their filled count, FILLED_ROWS), numbers, strings, devices and
+    containers of them (the random generators are saved apart: random_states). Left out: code (methods, functions), the run's Args, references to tensors
     that a saved module owns (`owned`) and to the other saved objects. Anything else is a one-line error at the
     first checkpoint: a field that cannot be restored must not be lost silently."""
     if isinstance(obj, nn.Module):
@@ -1204,10 +1224,6 @@ def training_state(obj, owned: set, path: str) -> dict:
         if isinstance(value, torch.Tensor):
             rows = filled.get(value.shape[0], len(value)) if value.dim() else None
             return value.detach() if rows is None or rows == len(value) else value[:rows].clone()
-        if isinstance(value, torch.Generator):
-            return {"torch_generator": value.get_state()}
-        if isinstance(value, np.random.Generator):
-            return {"numpy_generator": value.bit_generator.state}
         if value is None or isinstance(value, (bool, int, float, str, torch.device)):
             return value
         if isinstance(value, (list, tuple)):
@@ -1243,10 +1259,6 @@ def set_training_state(obj, state: dict) -> None:
     def decode(current, saved):
         if isinstance(current, (nn.Module, torch.optim.Optimizer)):
             current.load_state_dict(saved["state_dict"])
-        elif isinstance(current, torch.Generator):
-            current.set_state(saved["torch_generator"])
-        elif isinstance(current, np.random.Generator):
-            current.bit_generator.state = saved["numpy_generator"]
         elif isinstance(current, torch.Tensor) and current.dim() and saved.shape[1:] == current.shape[1:]:
             with torch.no_grad():
                 current[: len(saved)] = saved.to(current.device)
@@ -1361,33 +1373,17 @@ def load_checkpoint(path, device="cpu", flag="checkpoint"):
     None, critic, the run's arguments as a dict). `flag` names the file in the one-line errors."""
     ckpt = read_checkpoint(path, flag)
     args = ckpt["args"]
-    new_actor = lambda n: Actor(
-        n,
-        ckpt["obs_dim"],
-        ckpt["act_dim"],
-        args["actor_hidden"],
-        ckpt["action_low"],
-        ckpt["action_high"],
-        args["actor_log_std"],
-        args["tanh_correction"],
-    ).to(device)
-    rl_actor = new_actor(1)
+    flags = Args(**{name: value for name, value in args.items() if name in asdict(Args())})
+    actor_spec = (ckpt["obs_dim"], ckpt["act_dim"], ckpt["action_low"], ckpt["action_high"], flags)
+    rl_actor = new_actor(1, *actor_spec).to(device)
     rl_actor.load_state_dict(ckpt["rl_actor"])
     elite_actor = None
     if ckpt["population"] is not None and ckpt["elite_index"] is not None:
-        population = new_actor(args["pop_size"])
+        population = new_actor(args["pop_size"], *actor_spec).to(device)
         population.load_state_dict(ckpt["population"])
-        elite_actor = new_actor(1)
+        elite_actor = new_actor(1, *actor_spec).to(device)
         copy_member(elite_actor, 0, population, ckpt["elite_index"])
-    critic = EnsembleCritic(
-        args["num_q"],
-        ckpt["obs_dim"],
-        ckpt["act_dim"],
-        args["critic_hidden"],
-        args["critic_layers"],
-        args["critic_norm"],
-        args["critic_activation"],
-    ).to(device)
+    critic = new_critic(ckpt["obs_dim"], ckpt["act_dim"], flags).to(device)
     critic.load_state_dict(ckpt["critic"])
     return rl_actor, elite_actor, critic, args
 
@@ -1468,21 +1464,6 @@ def log_generation(writer: SummaryWriter, gen: Generation, generation: int, glob
 GUARDED_LOSSES = ("losses/qf_loss", "losses/actor_loss", "losses/alpha_loss", "losses/alpha", "ea/distill_loss")
 
 
-def stop_if_not_finite(scalars: dict, frame: int, checkpoint_path: str, checkpoint_step) -> None:
-    """The NaN guard: a non-finite loss or temperature ends the run in one line; the last checkpoint stays good."""
-    for name in GUARDED_LOSSES:
-        if name in scalars and not math.isfinite(scalars[name]):
-            kept = (
-                "no checkpoint was written yet"
-                if checkpoint_step is None
-                else f"the last good checkpoint is {checkpoint_path} (frame {checkpoint_step})"
-            )
-            fail(
-                f"{name} is {scalars[name]} by frame {frame}: run stopped; {kept}; lower the learning rates "
-                f"or check the environment's rewards"
-            )
-
-
 def start_tracking(args: Args, run_name: str, run_dir: str):
     """--track, CleanRL's convention: a wandb run (resumed with the training run) that syncs the TensorBoard scalars;
     WANDB_MODE=offline keeps it on disk. Must start before the SummaryWriter. Returns the wandb run or None."""
@@ -1551,16 +1532,12 @@ def provenance(device) -> dict:
         except (OSError, subprocess.SubprocessError):
             return None  # a copied script, outside a checkout
 
-    def version(package):
-        try:
-            return metadata.version(package)
-        except metadata.PackageNotFoundError:
-            return None
-
     commit = git("rev-parse", "HEAD")
     with open(os.path.abspath(__file__), "rb") as f:
         script_sha256 = hashlib.sha256(f.read()).hexdigest()
-    frozen = sorted({f"{d.metadata['Name']}=={d.version}" for d in metadata.distributions()}, key=str.lower)
+    installed = list(metadata.distributions())  # one pass: the versions and the digest
+    frozen = sorted({f"{d.metadata['Name']}=={d.version}" for d in installed}, key=str.lower)
+    versions = {d.metadata["Name"].lower().replace("_", "-"): d.version for d in reversed(installed)}  # first wins
     cpu = None
     if os.path.isfile("/proc/cpuinfo"):
         with open("/proc/cpuinfo") as f:
@@ -1571,7 +1548,7 @@ def provenance(device) -> dict:
         "script": os.path.basename(__file__),
         "script_sha256": script_sha256,
         "python": platform.python_version(),
-        **{name: version(name) for name in ("torch", "mujoco", "gymnasium", "dm_control", "numpy")},
+        **{name: versions.get(name.replace("_", "-")) for name in ("torch", "mujoco", "gymnasium", "dm_control", "numpy")},
         "packages_sha256": hashlib.sha256("\n".join(frozen).encode()).hexdigest(),
         "cpu": cpu or platform.processor() or None,
         "cpus": os.cpu_count(),
@@ -1620,12 +1597,6 @@ def start_run(args: Args):
         run_name = unique_run_name(args.log_dir, f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}")
         run_dir = os.path.join(args.log_dir, run_name)
         checkpoint_path = os.path.join(run_dir, "checkpoint.pt")
-    if args.learning_starts >= args.total_timesteps:
-        print(
-            f"note: --learning-starts {args.learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
-            f"plays random actions only (one update at most, at its last frame)",
-            flush=True,
-        )
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
@@ -1675,6 +1646,13 @@ class RunMachinery:
         self.population, self.distill_optimizer = population, distill_optimizer
         self.rng, self.eval_envs = rng, eval_envs
         self.obs_dim, self.act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+        self.learning_starts = args.learning_starts
+        if self.learning_starts >= args.total_timesteps:
+            print(
+                f"note: --learning-starts {self.learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
+                f"plays random actions only (one update at most, at its last frame)",
+                flush=True,
+            )
         self.bias_generator = torch.Generator(device=device).manual_seed(args.seed + 20_000)  # not training's
         self.bias_env = make_env(args.env_id, args.seed + 20_000) if args.bias_eval_freq else None
         self.all_envs = [env, *pop_envs, *eval_envs] + ([self.bias_env] if self.bias_env else [])
@@ -1729,9 +1707,23 @@ class RunMachinery:
                 "random_states": random_states(self.rng, self.bias_generator, self.all_envs),
             },
         )
+        print(
+            f"checkpoint at frame {self.state.frames}: {self.run.checkpoint_path} "
+            f"({os.path.getsize(self.run.checkpoint_path):,} bytes)",
+            flush=True,
+        )
 
     def guard(self, scalars: dict) -> None:
-        stop_if_not_finite(scalars, self.state.frames, self.run.checkpoint_path, self.state.checkpoint_frame)
+        """The NaN guard: a non-finite loss or temperature ends the run in one line; the last checkpoint stays good."""
+        for name in GUARDED_LOSSES:
+            if name in scalars and not math.isfinite(scalars[name]):
+                kept = "no checkpoint was written yet"
+                if self.state.checkpoint_frame is not None:
+                    kept = f"the last good checkpoint is {self.run.checkpoint_path} (frame {self.state.checkpoint_frame})"
+                fail(
+                    f"{name} is {scalars[name]} by frame {self.state.frames}: run stopped; {kept}; lower the learning "
+                    f"rates or check the environment's rewards"
+                )
 
     def finite(self, action: np.ndarray) -> np.ndarray:
         """Diverged weights: name the loss before the physics breaks on a non-finite action."""
@@ -1760,12 +1752,10 @@ class RunMachinery:
         if state.frames > self.start[0]:
             writer.add_scalar("charts/SPS", int((state.frames - self.start[0]) / (time.time() - self.start[1])), state.frames)
         self.boundary_mark = (state.frames, time.time())
-        if self.learning_mark is None and state.frames >= args.learning_starts:
+        if self.learning_mark is None and state.frames >= self.learning_starts:
             self.learning_mark = self.boundary_mark
         at_end = state.frames >= args.total_timesteps and args.checkpoint_freq > 0
-        if state.next_checkpoint <= state.frames or at_end:
-            while state.next_checkpoint <= state.frames:
-                state.next_checkpoint += args.checkpoint_freq
+        if self.due("checkpoint", args.checkpoint_freq) or at_end:
             state.checkpoint_frame = state.frames
             self.save()
 
@@ -1783,12 +1773,22 @@ class RunMachinery:
         self.stop.restore()
         sys.exit(128 + self.stop.signum)
 
+    def due(self, schedule: str, every: int) -> bool:
+        """Whether the frame mark `state.next_<schedule>` is reached; if so, it moves past this frame by `every`s."""
+        mark = getattr(self.state, f"next_{schedule}")
+        if mark > self.state.frames:
+            return False
+        while mark <= self.state.frames:
+            mark += every
+        setattr(self.state, f"next_{schedule}", mark)
+        return True
+
     def evaluate_and_report(self, final: bool = False) -> None:
         """Evaluation, Q bias and the progress line, whichever is due at this frame (all of them at the end)."""
         args, state, writer, sac, population = self.args, self.state, self.writer, self.sac, self.population
-        if self.learning_phase_start is None and state.frames >= args.learning_starts:
+        if self.learning_phase_start is None and state.frames >= self.learning_starts:
             self.learning_phase_start = (state.frames, time.time())
-        if state.frames >= state.next_eval or (
+        if self.due("eval", args.eval_freq) or (
             final and (not state.eval_history or state.eval_history[-1]["frames"] != state.frames)
         ):
             record = {"frames": state.frames, "rl_return": evaluate(sac.actor, self.eval_envs, self.device)}
@@ -1800,22 +1800,16 @@ class RunMachinery:
             writer.add_scalar("eval/rl_return", record["rl_return"], state.frames)
             writer.add_scalar("eval/return", record["return"], state.frames)  # the max, as ERL-Re2 reports
             state.eval_history.append(record)
-            while state.next_eval <= state.frames:
-                state.next_eval += args.eval_freq
-        if state.frames >= state.next_bias and self.buffer.size >= args.learning_starts:
+        if self.buffer.size >= self.learning_starts and self.due("bias", args.bias_eval_freq):
             bias = q_bias(sac.actor, sac.critic, self.bias_env, args.gamma, self.device, self.bias_generator)
             if bias is not None:
                 writer.add_scalar("q/bias", bias[0], state.frames)
                 writer.add_scalar("q/normalized_bias", bias[1], state.frames)
-            while state.next_bias <= state.frames:
-                state.next_bias += args.bias_eval_freq
-        if state.frames >= state.next_print:
+        if self.due("print", args.print_freq):
             print(
                 progress_line(state.frames, args.total_timesteps, state.last_eval, self.learning_mark, self.boundary_mark),
                 flush=True,
             )
-            while state.next_print <= state.frames:
-                state.next_print += args.print_freq
 
     def finish(self) -> dict:
         """The final evaluation, the model (--save-model) and the summary line; closes everything."""

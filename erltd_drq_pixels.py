@@ -2,10 +2,10 @@
 # Learning Enhanced with Truncated Variance and Distillation Mutation", AAAI 2024, Table 1). The twin of
 # erltd_continuous.py: the ensemble, truncated-variance backup, population, fitness and distillation mutation keep
 # its names and lines; what differs is what pixels change (DMC env and rendering, conv encoder, random-shift
-# augmentation, frame-stack replay buffer, DrQ's target and critic averaging). Below the "run machinery" ruler lives
-# what a first reading may skip (argument checks, the DMC pixel environment, checkpoints and resume, signals, the
-# Q-bias diagnostic, NaN guard, tracking, logging and progress). "Alg. 1 l.N" points at the paper's Algorithm 1,
-# "eq. (N)" at its equations; README.md lists where we deviate.
+# augmentation, frame-stack replay buffer, DrQ's target and critic averaging). The DMC task seen through its camera
+# (`DMCPixels`) has its section above the ruler, before the rollouts; below the "run machinery" ruler lives what a
+# first reading may skip (argument checks, `make_env`, checkpoints and resume, signals, the Q-bias diagnostic, NaN guard,
+# tracking, logging and progress). "Alg. 1 l.N": the paper's Algorithm 1, "eq. (N)" its equations; README: deviations.
 from __future__ import annotations  # lazy: the choices of --backup and --mutation are the tables below
 
 import collections
@@ -304,6 +304,16 @@ class Actor(nn.Module):
         return [self.embed.weight, self.fc1.weight, self.fc2.weight, self.mean_head.weight, self.log_std_head.weight]
 
 
+def new_actor(n: int, feature_in: int, act_dim: int, low, high, args: Args) -> Actor:
+    """n policy heads as the flags build them: the RL actor (n = 1), the population (n = M)."""
+    return Actor(n, feature_in, act_dim, args.actor_hidden, low, high, args.feature_dim)
+
+
+def new_critic(obs_shape, act_dim: int, args: Args) -> EnsembleCritic:
+    """The encoder and the K critic heads as the flags build them."""
+    return EnsembleCritic(args.num_q, obs_shape, act_dim, args.critic_hidden, args.critic_layers, args.feature_dim)
+
+
 @torch.no_grad()
 def copy_member(dst: Actor, dst_index: int, src: Actor, src_index: int) -> None:
     for p_dst, p_src in zip(dst.parameters(), src.parameters()):
@@ -494,16 +504,10 @@ class EnsembleDrQ:
 
     def __init__(self, obs_shape, act_dim, action_low, action_high, args: Args, buffer: FrameStackReplayBuffer, device):
         self.args, self.buffer = args, buffer
-        self.critic = EnsembleCritic(
-            args.num_q, obs_shape, act_dim, args.critic_hidden, args.critic_layers, args.feature_dim
-        ).to(device)
-        self.critic_target = EnsembleCritic(
-            args.num_q, obs_shape, act_dim, args.critic_hidden, args.critic_layers, args.feature_dim
-        ).to(device)
+        self.critic = new_critic(obs_shape, act_dim, args).to(device)
+        self.critic_target = new_critic(obs_shape, act_dim, args).to(device)
         self.critic_target.load_state_dict(self.critic.state_dict())
-        self.actor = Actor(
-            1, self.critic.encoder.out_dim, act_dim, args.actor_hidden, action_low, action_high, args.feature_dim
-        ).to(device)
+        self.actor = new_actor(1, self.critic.encoder.out_dim, act_dim, action_low, action_high, args).to(device)
         if args.init == "orthogonal":
             for module in (self.critic, self.actor):
                 drq_init(module)
@@ -1086,9 +1090,7 @@ def main(args: Args) -> dict:
     drq = EnsembleDrQ(obs_shape, act_dim, low, high, args, buffer, device)  # Alg. 1 l.1-3
     population, distill_optimizer = None, None
     if args.pop_size:  # Alg. 1 l.4: actor heads on the shared conv trunk
-        population = Actor(
-            args.pop_size, drq.critic.encoder.out_dim, act_dim, args.actor_hidden, low, high, args.feature_dim
-        ).to(device)
+        population = new_actor(args.pop_size, drq.critic.encoder.out_dim, act_dim, low, high, args).to(device)
         if args.init == "orthogonal":
             drq_init(population)
         distill_optimizer = PerMemberAdam(population.parameters(), args.distill_lr)
@@ -1133,7 +1135,8 @@ def main(args: Args) -> dict:
                 math.ceil((args.total_timesteps - state.frames) / repeat),
                 device,
             )
-            state.elite, state.generation = gen.elites[0], state.generation + 1
+            state.elite = gen.elites[0]
+            state.generation += 1
             state.frames += gen.steps * repeat
             state.population_frames += gen.steps * repeat
             machinery.log_generation(gen)
@@ -1149,8 +1152,11 @@ def main(args: Args) -> dict:
                 action = machinery.finite(rl_policy(obs[None])[0])
             next_obs, reward, terminated, truncated, _ = env.step(action)
             buffer.add(obs[None], next_obs[None], action[None], [reward], [terminated], [first], [-1])  # stream -1
-            state.frames, state.rl_frames, first = state.frames + repeat, state.rl_frames + repeat, False
-            episode_return, episode_length = episode_return + float(reward), episode_length + 1
+            first = False
+            state.frames += repeat
+            state.rl_frames += repeat
+            episode_return += float(reward)
+            episode_length += 1
             machinery.evaluate_and_report()
             if state.frames >= learning_starts:
                 drq.update(args.batch_size)
@@ -1474,8 +1480,8 @@ FILLED_ROWS = {"capacity": "size", "frame_capacity": "frames_filled"}
 def training_state(obj, owned: set, path: str) -> dict:
     """Every piece of training state that `obj`'s attributes hold, found by type, so that a field added to the
     learner, the buffer or the population is saved without an edit here: modules and optimisers (their state_dict),
-    tensors (a buffer's preallocated rows up to their filled count, FILLED_ROWS), numbers, strings, devices,
-    containers of them and generators. Left out: code (methods, functions), the run's Args, references to tensors
+    tensors (a buffer's preallocated rows up to their filled count, FILLED_ROWS), numbers, strings, devices and
+    containers of them (the random generators are saved apart: random_states). Left out: code (methods, functions), the run's Args, references to tensors
     that a saved module owns (`owned`) and to the other saved objects. Anything else is a one-line error at the
     first checkpoint: a field that cannot be restored must not be lost silently."""
     if isinstance(obj, nn.Module):
@@ -1488,10 +1494,6 @@ def training_state(obj, owned: set, path: str) -> dict:
         if isinstance(value, torch.Tensor):
             rows = filled.get(value.shape[0], len(value)) if value.dim() else None
             return value.detach() if rows is None or rows == len(value) else value[:rows].clone()
-        if isinstance(value, torch.Generator):
-            return {"torch_generator": value.get_state()}
-        if isinstance(value, np.random.Generator):
-            return {"numpy_generator": value.bit_generator.state}
         if value is None or isinstance(value, (bool, int, float, str, torch.device)):
             return value
         if isinstance(value, (list, tuple)):
@@ -1527,10 +1529,6 @@ def set_training_state(obj, state: dict) -> None:
     def decode(current, saved):
         if isinstance(current, (nn.Module, torch.optim.Optimizer)):
             current.load_state_dict(saved["state_dict"])
-        elif isinstance(current, torch.Generator):
-            current.set_state(saved["torch_generator"])
-        elif isinstance(current, np.random.Generator):
-            current.bit_generator.state = saved["numpy_generator"]
         elif isinstance(current, torch.Tensor) and current.dim() and saved.shape[1:] == current.shape[1:]:
             with torch.no_grad():
                 current[: len(saved)] = saved.to(current.device)
@@ -1654,26 +1652,17 @@ def load_checkpoint(path, device="cpu", flag="checkpoint"):
     None, critic with the encoder, the run's arguments as a dict). `flag` names the file in the one-line errors."""
     ckpt = read_checkpoint(path, flag)
     args = ckpt["args"]
-    critic = EnsembleCritic(
-        args["num_q"], ckpt["obs_shape"], ckpt["act_dim"], args["critic_hidden"], args["critic_layers"], args["feature_dim"]
-    ).to(device)
+    flags = Args(**{name: value for name, value in args.items() if name in asdict(Args())})
+    critic = new_critic(ckpt["obs_shape"], ckpt["act_dim"], flags).to(device)
     critic.load_state_dict(ckpt["critic"])
-    new_actor = lambda n: Actor(
-        n,
-        critic.encoder.out_dim,
-        ckpt["act_dim"],
-        args["actor_hidden"],
-        ckpt["action_low"],
-        ckpt["action_high"],
-        args["feature_dim"],
-    ).to(device)
-    rl_actor = new_actor(1)
+    actor_spec = (critic.encoder.out_dim, ckpt["act_dim"], ckpt["action_low"], ckpt["action_high"], flags)
+    rl_actor = new_actor(1, *actor_spec).to(device)
     rl_actor.load_state_dict(ckpt["rl_actor"])
     elite_actor = None
     if ckpt["population"] is not None and ckpt["elite_index"] is not None:
-        population = new_actor(args["pop_size"])
+        population = new_actor(args["pop_size"], *actor_spec).to(device)
         population.load_state_dict(ckpt["population"])
-        elite_actor = new_actor(1)
+        elite_actor = new_actor(1, *actor_spec).to(device)
         copy_member(elite_actor, 0, population, ckpt["elite_index"])
     return rl_actor, elite_actor, critic, args
 
@@ -1763,21 +1752,6 @@ def log_generation(writer: SummaryWriter, gen: Generation, generation: int, glob
 GUARDED_LOSSES = ("losses/qf_loss", "losses/actor_loss", "losses/alpha_loss", "losses/alpha", "ea/distill_loss")
 
 
-def stop_if_not_finite(scalars: dict, frame: int, checkpoint_path: str, checkpoint_step) -> None:
-    """The NaN guard: a non-finite loss or temperature ends the run in one line; the last checkpoint stays good."""
-    for name in GUARDED_LOSSES:
-        if name in scalars and not math.isfinite(scalars[name]):
-            kept = (
-                "no checkpoint was written yet"
-                if checkpoint_step is None
-                else f"the last good checkpoint is {checkpoint_path} (frame {checkpoint_step})"
-            )
-            fail(
-                f"{name} is {scalars[name]} by frame {frame}: run stopped; {kept}; lower the learning rates "
-                f"or check the environment's rewards"
-            )
-
-
 def start_tracking(args: Args, run_name: str, run_dir: str):
     """--track, CleanRL's convention: a wandb run (resumed with the training run) that syncs the TensorBoard scalars;
     WANDB_MODE=offline keeps it on disk. Must start before the SummaryWriter. Returns the wandb run or None."""
@@ -1846,16 +1820,12 @@ def provenance(device) -> dict:
         except (OSError, subprocess.SubprocessError):
             return None  # a copied script, outside a checkout
 
-    def version(package):
-        try:
-            return metadata.version(package)
-        except metadata.PackageNotFoundError:
-            return None
-
     commit = git("rev-parse", "HEAD")
     with open(os.path.abspath(__file__), "rb") as f:
         script_sha256 = hashlib.sha256(f.read()).hexdigest()
-    frozen = sorted({f"{d.metadata['Name']}=={d.version}" for d in metadata.distributions()}, key=str.lower)
+    installed = list(metadata.distributions())  # one pass: the versions and the digest
+    frozen = sorted({f"{d.metadata['Name']}=={d.version}" for d in installed}, key=str.lower)
+    versions = {d.metadata["Name"].lower().replace("_", "-"): d.version for d in reversed(installed)}  # first wins
     cpu = None
     if os.path.isfile("/proc/cpuinfo"):
         with open("/proc/cpuinfo") as f:
@@ -1866,7 +1836,7 @@ def provenance(device) -> dict:
         "script": os.path.basename(__file__),
         "script_sha256": script_sha256,
         "python": platform.python_version(),
-        **{name: version(name) for name in ("torch", "mujoco", "gymnasium", "dm_control", "numpy")},
+        **{name: versions.get(name.replace("_", "-")) for name in ("torch", "mujoco", "gymnasium", "dm_control", "numpy")},
         "packages_sha256": hashlib.sha256("\n".join(frozen).encode()).hexdigest(),
         "cpu": cpu or platform.processor() or None,
         "cpus": os.cpu_count(),
@@ -1969,9 +1939,9 @@ class RunMachinery:
         self.rng, self.eval_envs = rng, eval_envs
         self.obs_shape, self.act_dim = obs_shape, env.action_low.shape[0]
         self.learning_starts, self.repeat, self.episode_steps = learning_starts, env.action_repeat, env.episode_steps
-        if learning_starts >= args.total_timesteps:
+        if self.learning_starts >= args.total_timesteps:
             print(
-                f"note: --learning-starts {learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
+                f"note: --learning-starts {self.learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
                 f"plays random actions only (one update at most, at its last frame)",
                 flush=True,
             )
@@ -1999,7 +1969,6 @@ class RunMachinery:
             self.writer.add_text(
                 "hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items())
             )
-            self.writer.add_scalar("charts/buffer_bytes", buffer_bytes(buffer), 0)
         self.start = (state.frames, time.time())  # frames/s of this process's frames (a resumed run's too)
         self.learning_phase_start = None  # (frames, seconds) at the first frame of the learning phase: learning_sps
         self.learning_mark, self.boundary_mark = None, None  # generation boundaries of the learning phase: progress
@@ -2044,7 +2013,16 @@ class RunMachinery:
         )
 
     def guard(self, scalars: dict) -> None:
-        stop_if_not_finite(scalars, self.state.frames, self.run.checkpoint_path, self.state.checkpoint_frame)
+        """The NaN guard: a non-finite loss or temperature ends the run in one line; the last checkpoint stays good."""
+        for name in GUARDED_LOSSES:
+            if name in scalars and not math.isfinite(scalars[name]):
+                kept = "no checkpoint was written yet"
+                if self.state.checkpoint_frame is not None:
+                    kept = f"the last good checkpoint is {self.run.checkpoint_path} (frame {self.state.checkpoint_frame})"
+                fail(
+                    f"{name} is {scalars[name]} by frame {self.state.frames}: run stopped; {kept}; lower the learning "
+                    f"rates or check the environment's rewards"
+                )
 
     def finite(self, action: np.ndarray) -> np.ndarray:
         """Diverged weights: name the loss before the physics breaks on a non-finite action."""
@@ -2076,9 +2054,7 @@ class RunMachinery:
         if self.learning_mark is None and state.frames >= self.learning_starts:
             self.learning_mark = self.boundary_mark
         at_end = state.frames >= args.total_timesteps and args.checkpoint_freq > 0
-        if state.next_checkpoint <= state.frames or at_end:
-            while state.next_checkpoint <= state.frames:
-                state.next_checkpoint += args.checkpoint_freq
+        if self.due("checkpoint", args.checkpoint_freq) or at_end:
             state.checkpoint_frame = state.frames
             self.save()
 
@@ -2096,12 +2072,22 @@ class RunMachinery:
         self.stop.restore()
         sys.exit(128 + self.stop.signum)
 
+    def due(self, schedule: str, every: int) -> bool:
+        """Whether the frame mark `state.next_<schedule>` is reached; if so, it moves past this frame by `every`s."""
+        mark = getattr(self.state, f"next_{schedule}")
+        if mark > self.state.frames:
+            return False
+        while mark <= self.state.frames:
+            mark += every
+        setattr(self.state, f"next_{schedule}", mark)
+        return True
+
     def evaluate_and_report(self, final: bool = False) -> None:
         """Evaluation, Q bias and the progress line, whichever is due at this frame (all of them at the end)."""
         args, state, writer, drq, population = self.args, self.state, self.writer, self.drq, self.population
         if self.learning_phase_start is None and state.frames >= self.learning_starts:
             self.learning_phase_start = (state.frames, time.time())
-        if state.frames >= state.next_eval or (
+        if self.due("eval", args.eval_freq) or (
             final and (not state.eval_history or state.eval_history[-1]["frames"] != state.frames)
         ):
             record = {"frames": state.frames, "rl_return": evaluate(drq.actor, drq.encode, self.eval_envs, self.device)}
@@ -2113,9 +2099,7 @@ class RunMachinery:
             writer.add_scalar("eval/rl_return", record["rl_return"], state.frames)
             writer.add_scalar("eval/return", record["return"], state.frames)  # the max, as ERL-Re2 reports
             state.eval_history.append(record)
-            while state.next_eval <= state.frames:
-                state.next_eval += args.eval_freq
-        if state.frames >= state.next_bias and self.buffer.size >= self.learning_starts // self.repeat:
+        if self.buffer.size >= self.learning_starts // self.repeat and self.due("bias", args.bias_eval_freq):
             bias = q_bias(
                 drq.actor,
                 drq.critic,
@@ -2129,15 +2113,11 @@ class RunMachinery:
             if bias is not None:
                 writer.add_scalar("q/bias", bias[0], state.frames)
                 writer.add_scalar("q/normalized_bias", bias[1], state.frames)
-            while state.next_bias <= state.frames:
-                state.next_bias += args.bias_eval_freq
-        if state.frames >= state.next_print:
+        if self.due("print", args.print_freq):
             print(
                 progress_line(state.frames, args.total_timesteps, state.last_eval, self.learning_mark, self.boundary_mark),
                 flush=True,
             )
-            while state.next_print <= state.frames:
-                state.next_print += args.print_freq
 
     def finish(self) -> dict:
         """The final evaluation, the model (--save-model) and the summary line; closes everything."""
@@ -2158,7 +2138,6 @@ class RunMachinery:
             "eval_history": state.eval_history,
             "run_name": self.run.name,
             "action_repeat": self.repeat,
-            "buffer_bytes": buffer_bytes(self.buffer),
         }
         if args.save_model:
             path = os.path.join(self.run.dir, "erltd.pt")

@@ -32,9 +32,13 @@ def git(folder, *words):
         return None
 
 
-def installed_digest():
-    frozen = sorted({f"{d.metadata['Name']}=={d.version}" for d in metadata.distributions()}, key=str.lower)
-    return hashlib.sha256("\n".join(frozen).encode()).hexdigest()
+def installed():
+    """One pass over the installed packages: {normalised name: version} (the first on the path, as for import) and
+    the digest of `pip freeze`'s sorted name==version lines."""
+    distributions = list(metadata.distributions())
+    frozen = sorted({f"{d.metadata['Name']}=={d.version}" for d in distributions}, key=str.lower)
+    versions = {d.metadata["Name"].lower().replace("_", "-"): d.version for d in reversed(distributions)}
+    return versions, hashlib.sha256("\n".join(frozen).encode()).hexdigest()
 
 
 def cpu_model():
@@ -48,13 +52,7 @@ def cpu_model():
 
 def reference_provenance(code_dir, threads=None):
     """The record of one reference run whose code is the checkout `code_dir`."""
-
-    def version(package):
-        try:
-            return metadata.version(package)
-        except metadata.PackageNotFoundError:
-            return None
-
+    versions, packages_sha256 = installed()
     commit, code_commit = git(ROOT, "rev-parse", "HEAD"), git(code_dir, "rev-parse", "HEAD")
     difference = None
     if code_commit is not None:
@@ -68,8 +66,8 @@ def reference_provenance(code_dir, threads=None):
         "code_dirty": None if difference is None else bool(difference),
         "code_diff_sha256": None if not difference else hashlib.sha256(difference.encode()).hexdigest(),
         "python": platform.python_version(),
-        **{name: version(name) for name in VERSIONED},
-        "packages_sha256": installed_digest(),
+        **{name: versions.get(name.replace("_", "-")) for name in VERSIONED},
+        "packages_sha256": packages_sha256,
         "cpu": cpu_model(),
         "cpus": os.cpu_count(),
         "gpu": None,

@@ -779,6 +779,26 @@ def adam_steps(optimizer):
     return int(next(iter(optimizer.state.values()))["step"]) if optimizer.state else 0
 
 
+AUTHORS_DELAY = [(1, True), (0, False), (1, True), (0, False)]  # actor, temperature and targets every 2nd update
+
+
+@pytest.mark.parametrize(
+    "flags, in_episode, schedule",
+    [
+        (dict(), False, AUTHORS_DELAY),
+        (dict(), True, AUTHORS_DELAY),  # one counter throughout: the episode (e) is delayed too
+        (dict(episode_actor_steps="every-update"), True, [(1, True)] * 4),  # the authors' code during (e)
+        (dict(episode_actor_steps="every-update"), False, AUTHORS_DELAY),  # ... and delayed after the generation
+        (dict(policy_delay_compensation=True, target_frequency=1), False, [(2, True), (0, True), (2, True), (0, True)]),
+        (dict(target_frequency=3), False, [(1, True), (0, False), (1, False), (0, True)]),  # targets on their own clock
+        (dict(policy_frequency=1), False, [(1, True)] * 4),
+    ],
+)
+def test_the_update_schedule_is_one_rule_with_the_cases_it_lists(flags, in_episode, schedule):
+    args = erl.Args(**{"policy_frequency": 2, **flags})
+    assert [erl.update_schedule(update, in_episode, args) for update in range(4)] == schedule
+
+
 @pytest.mark.parametrize(
     "compensate, target_frequency, actor_steps, target_moves",
     [
