@@ -13,7 +13,8 @@ Every job has its folder `<out>/<env>/<variant>/seed<k>/` with `log.txt`, its Te
 once it has succeeded, `done.json` (the script's final summary). A job with `done.json` is never rerun: to resume
 a grid, run the same command again. A job without `done.json` whose run folder holds a `checkpoint.pt` (the
 scripts write one every `--checkpoint-freq` frames and on SIGINT/SIGTERM) continues from it with `--resume`, its
-log appended to `log.txt`. A failed job (non-zero exit, e.g. the NaN guard, or a summary that is not strict JSON)
+log appended to `log.txt`; one without a checkpoint starts again clean, its partial run removed (and named in its
+log), so that a table never reads two runs of one seed. A failed job (non-zero exit, e.g. the NaN guard, or a summary that is not strict JSON)
 is reported with its log path and does not stop the others.
 
 With Ray, a job runs in a scratch folder of its worker and its files come back when it ends, so a job whose worker
@@ -300,12 +301,17 @@ def run_job(cmd, workdir, threads=None, reference="cleanrl", code_dir=None):
     elif reference == "drq-authors" and os.path.isfile(os.path.join(workdir, DRQ_CHECKPOINT)):
         resume = DRQ_CHECKPOINT  # drq_compat.py's checkpoint of their Workspace
         cmd = cmd + ["--resume"]
-    elif not ours:  # the other references have no checkpoint: a restarted job starts clean, never beside a partial run
+    partial = []
+    if not resume:  # nothing to continue from: start clean, never beside a partial run (report.py reads every run)
         import shutil
 
+        runs = os.path.join(workdir, "runs")
+        partial = [os.path.join("runs", name) for name in sorted(os.listdir(runs))] if os.path.isdir(runs) else []
         for name in os.listdir(workdir):
-            if name != "log.txt" and os.path.isdir(os.path.join(workdir, name)):
+            if os.path.isdir(os.path.join(workdir, name)):
                 shutil.rmtree(os.path.join(workdir, name))
+                if name != "runs":
+                    partial.append(name)
     if not ours:
         write_reference_provenance(cmd, workdir, code_dir or os.path.dirname(os.path.abspath(cmd[1])), threads, resume)
     env = dict(os.environ)
@@ -315,6 +321,9 @@ def run_job(cmd, workdir, threads=None, reference="cleanrl", code_dir=None):
     with open(os.path.join(workdir, "log.txt"), "a" if resume else "w") as log:
         if resume:
             log.write(f"\n[benchmark/run.py] resuming from {resume if not ours else resume + '/checkpoint.pt'}\n")
+            log.flush()
+        if partial:
+            log.write(f"[benchmark/run.py] no checkpoint to resume from: removed {', '.join(partial)}; starting again\n")
             log.flush()
         rc = subprocess.run(
             [sys.executable, "-W", "ignore", *cmd] if ours else cmd, stdout=log, stderr=subprocess.STDOUT, cwd=workdir, env=env

@@ -362,6 +362,17 @@ def test_a_job_with_a_checkpoint_but_no_done_json_resumes_from_it(tmp_path, caps
     assert again["run_name"] == first["run_name"] and again["frames"] == 300
 
 
+def test_a_job_without_a_checkpoint_restarts_clean_never_beside_its_partial_run(tmp_path, capsys):
+    assert grid(tmp_path, "--variants", "erltd", "--extra", TINY + " --checkpoint-freq 0") == 0
+    job = tmp_path / "Hopper-v4" / "erltd" / "seed1"
+    first = json.load(open(job / "done.json"))["run_name"]
+    os.remove(job / "done.json")  # as if the job had been stopped before its first checkpoint
+    assert grid(tmp_path, "--variants", "erltd", "--extra", TINY + " --checkpoint-freq 0") == 0
+    runs = os.listdir(job / "runs")
+    assert len(runs) == 1 and runs[0] != first  # report.py would otherwise read two runs of one seed
+    assert f"no checkpoint to resume from: removed runs/{first}; starting again" in open(job / "log.txt").read()
+
+
 def test_a_summary_with_nan_is_not_a_success():
     assert run.strict_summary('{"final_return": NaN}') is None
     assert run.strict_summary('{"final_return": null}') == {"final_return": None}
