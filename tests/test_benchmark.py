@@ -491,6 +491,18 @@ def tracked_files(folder, copy):
         ),
         ("mujoco-100k", "table.md", "--frames 25000 50000 100000 --reps 20"),  # reps: aggregate.md is not compared
         ("mujoco-100k", "last-20k/rl_return/table.md", "--frames 50000 100000 --window 20000 --tag eval/rl_return --reps 20"),
+        # mujoco-300k grows job by job: each landing job is committed with these tables regenerated (issue 40)
+        ("mujoco-300k", "table.md", "--frames 50000 100000 200000 300000 --reference sac-cleanrl --per-seed --reps 20"),
+        (
+            "mujoco-300k",
+            "rl_return/table.md",
+            "--frames 50000 100000 200000 300000 --reference sac-cleanrl --per-seed --tag eval/rl_return --reps 20",
+        ),
+        (
+            "mujoco-300k",
+            "last-50k/table.md",
+            "--frames 100000 200000 300000 --window 50000 --reference sac-cleanrl --per-seed --reps 20",
+        ),
         (
             "pixels-100k",
             "table.md",
