@@ -139,9 +139,14 @@ def restore_from_done(run, scalars, tag):
         run["restored"] = [m[0] for m in missing]
 
 
-def collect(folders, tag, frames, window=0):
-    """Load the runs; returns ({(env, variant): [run, ...]}, skipped [(path, reason)])."""
+def collect(folders, tag, frames, window=0, beside=()):
+    """Load the runs, and those below each (folder, label) of `beside` as variants named `<variant> <label>`; returns
+    ({(env, variant): [run, ...]}, skipped [(path, reason)])."""
     runs, skipped = find_runs(folders)
+    for folder, label in beside:
+        more, more_skipped = find_runs([folder])
+        runs += [{**run, "variant": f"{run['variant']} {label}"} for run in more]
+        skipped += more_skipped
     groups = defaultdict(list)
     for run in runs:
         scalars = (
@@ -503,6 +508,14 @@ def main(argv=None):
         help="add frames/s from FRAME on (e.g. the learning phase), from the --tag points' event times",
     )
     parser.add_argument(
+        "--beside",
+        nargs=2,
+        action="append",
+        default=[],
+        metavar=("FOLDER", "LABEL"),
+        help="more runs, from another grid of the same setting: their variants are named '<variant> LABEL'",
+    )
+    parser.add_argument(
         "--per-seed", action="store_true", help="add a table of each seed's values and frames/s below the mean +/- std ones"
     )
     parser.add_argument(
@@ -520,7 +533,7 @@ def main(argv=None):
             f"--published: {type(error).__name__}: {error} (a CSV with columns env,label,frames,mean,std,seeds,source)"
         )
     out = args.out or args.folders[0]
-    groups, skipped = collect(args.folders, args.tag, args.frames, args.window)
+    groups, skipped = collect(args.folders, args.tag, args.frames, args.window, args.beside)
     for path, reason in skipped:
         print(f"skipped {path}: {reason}")
     if not groups:

@@ -172,6 +172,17 @@ def write_run(root, env, variant, seed, points, sps=100.0):
     writer.close()
 
 
+def test_report_draws_another_grids_runs_beside_under_their_own_label(tmp_path):
+    """--beside: mujoco-100k's erltd seed 1 next to mujoco-300k's erltd seed 1, not merged into one variant."""
+    write_run(tmp_path / "long", "Hopper-v4", "erltd", 1, [(0, 0.0), (1000, 10.0), (3000, 30.0)])
+    write_run(tmp_path / "short", "Hopper-v4", "erltd", 1, [(0, 0.0), (1000, 4.0)])
+    flags = ["--frames", "1000", "--beside", str(tmp_path / "short"), "@100k", "--reference", "erltd"]
+    assert report.main([str(tmp_path / "long"), *flags, "--out", str(tmp_path / "out"), "--reps", "20"]) == 0
+    table = open(tmp_path / "out" / "table.md").read()
+    assert "| Hopper-v4 | erltd | 1 | 10.0 ± 0.0 (n=1) |" in table
+    assert "| Hopper-v4 | erltd @100k | 1 | 4.0 ± 0.0 (n=1) |" in table
+
+
 def test_report_tables_curves_and_skips(tmp_path, capsys):
     runs = tmp_path / "runs"
     # variant A: return = frames / 100 + seed; variant B: constant 7 and 9; B's seed 3 stops early
@@ -502,6 +513,12 @@ def tracked_files(folder, copy):
             "mujoco-300k",
             "last-50k/table.md",
             "--frames 100000 200000 300000 --window 50000 --reference sac-cleanrl --per-seed --reps 20",
+        ),
+        (
+            "mujoco-300k",
+            "beside-100k/table.md",
+            "--beside results/mujoco-100k/HalfCheetah-v4/erltd @100k --beside results/mujoco-100k/Ant-v4/erltd @100k "
+            "--frames 50000 100000 --reference sac-cleanrl --per-seed --reps 20",
         ),
         (
             "pixels-100k",
