@@ -516,6 +516,12 @@ def tracked_files(folder, copy):
         ),
         (
             "mujoco-300k",
+            "elite_beats_rl/table.md",
+            "--tag eval/elite_beats_rl --frames 100000 200000 300000 --window 100000 --per-seed --digits 2 "
+            "--reference sac-cleanrl --reps 20",
+        ),
+        (
+            "mujoco-300k",
             "beside-100k/table.md",
             "--beside results/mujoco-100k/HalfCheetah-v4/erltd @100k --beside results/mujoco-100k/Ant-v4/erltd @100k "
             "--frames 50000 100000 --reference sac-cleanrl --per-seed --reps 20",
@@ -764,3 +770,60 @@ def test_speed_pixels_pairs_our_drq_mode_with_drqs_code_round_by_round(tmp_path,
     table = out.read_text()
     assert "| (p3) / (r): our DrQ mode against DrQ's code, default rendering | 0.88 | 0.75, 1.00 |" in table
     assert "(p1) ERL-TD(DrQ)" not in table
+
+
+def test_walk_splits_an_ant_checkpoints_return_into_distance_and_reward_terms(tmp_path):
+    """benchmark/walk.py on a tiny Ant-v4 run: the x distance is the forward reward's integral (Ant-v4's forward
+    reward is the x velocity, dt = 0.05), the survive reward counts the frames, the terms add up to the return, both
+    actors are played on the script's evaluation seeds, and the table reads each seed's walk.json."""
+    import erltd_continuous as erl
+    import walk
+
+    args = erl.Args(
+        env_id="Ant-v4",
+        total_timesteps=300,
+        learning_starts=100,
+        buffer_size=1000,
+        batch_size=16,
+        num_q=2,
+        critic_hidden=16,
+        critic_layers=1,
+        actor_hidden=16,
+        pop_size=2,
+        distill_steps=1,
+        distill_batch_size=8,
+        eval_freq=0,
+        eval_episodes=1,
+        bias_eval_freq=0,
+        print_freq=0,
+        checkpoint_freq=300,
+        seed=3,
+        cuda=False,
+        log_dir=str(tmp_path / "runs"),
+    )
+    summary = erl.main(args)
+    record = walk.walk(str(tmp_path / "runs" / summary["run_name"] / "checkpoint.pt"), episodes=2)
+    assert record["env_id"] == "Ant-v4" and record["frames"] == 300 and set(record["actors"]) == {"rl", "elite"}
+    for episodes in record["actors"].values():
+        assert [e["seed"] for e in episodes] == [10_003, 10_004]
+        for e in episodes:
+            assert e["x_distance"] == pytest.approx(0.05 * e["reward_forward"], abs=1e-6)
+            assert e["reward_survive"] == e["length"] and e["length"] > 0
+            assert e["return"] == pytest.approx(e["reward_forward"] + e["reward_survive"] + e["reward_ctrl"])
+    job = tmp_path / "grid" / "Ant-v4" / "erltd" / "seed3"
+    job.mkdir(parents=True)
+    (job / "walk.json").write_text(json.dumps(record))
+    text = walk.table(str(tmp_path / "grid"))
+    assert "### Ant-v4 · erltd · rl actor" in text and "### Ant-v4 · erltd · elite actor" in text
+    rl_distance = np.mean([e["x_distance"] for e in record["actors"]["rl"]])
+    assert f"| seed3 | 300 | {rl_distance:.1f} |" in text
+
+
+def test_walk_table_regenerates_from_the_committed_walk_jsons():
+    """mujoco-300k/walk.md is benchmark/walk.py --table over the jobs' committed walk.json files."""
+    import walk
+
+    grid = os.path.join(ROOT, "benchmark", "results", "mujoco-300k")
+    committed = open(os.path.join(grid, "walk.md")).read()
+    regenerated = walk.table(grid)
+    assert regenerated.count("| seed") >= 5 and committed.endswith(regenerated)
