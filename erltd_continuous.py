@@ -198,14 +198,7 @@ class EnsembleCritic(nn.Module):
     """K critics Q_k(s, a) (Alg. 1 l.1), batched over k: Linear-LayerNorm-leaky ReLU layers (authors' code)."""
 
     def __init__(
-        self,
-        num_q: int,
-        obs_dim: int,
-        act_dim: int,
-        hidden: int,
-        layers: int,
-        norm: str = "layernorm",
-        activation: str = "leaky_relu",
+        self, num_q: int, obs_dim: int, act_dim: int, hidden: int, layers: int, norm="layernorm", activation="leaky_relu"
     ):
         super().__init__()
         self.norm, self.activation = norm == "layernorm", F.leaky_relu if activation == "leaky_relu" else F.relu
@@ -330,14 +323,9 @@ class ReplayBuffer:
     def add(self, obs, next_obs, actions, rewards, terminated) -> torch.Tensor:
         """Store a batch of transitions (numpy rows); returns their indices."""
         idx = (self.ptr + torch.arange(len(obs), device=self.device)) % self.capacity
-        for store, rows in (
-            (self.obs, obs),
-            (self.next_obs, next_obs),
-            (self.actions, actions),
-            (self.rewards, rewards),
-            (self.terminated, terminated),
-        ):
-            store[idx] = torch.as_tensor(np.asarray(rows), dtype=torch.float32, device=self.device)
+        rows = (obs, next_obs, actions, rewards, terminated)
+        for store, values in zip((self.obs, self.next_obs, self.actions, self.rewards, self.terminated), rows):
+            store[idx] = torch.as_tensor(np.asarray(values), dtype=torch.float32, device=self.device)
         self.sigma_history[idx] = 0.0
         self.sigma_count[idx] = 0
         self.ptr = (self.ptr + len(obs)) % self.capacity
@@ -429,9 +417,8 @@ def update_schedule(update: int, in_episode: bool, args: Args) -> tuple:
     - A due actor makes --policy-frequency steps with --policy-delay-compensation (CleanRL's SAC), else one.
     - The targets move every --target-frequency updates, or whenever the actor is due where it is 0."""
     actor_due = update % args.policy_frequency == 0 or (in_episode and args.episode_actor_steps == "every-update")
-    actor_steps = 0
-    if actor_due:
-        actor_steps = args.policy_frequency if args.policy_delay_compensation else 1
+    steps_when_due = args.policy_frequency if args.policy_delay_compensation else 1
+    actor_steps = steps_when_due if actor_due else 0
     if args.target_frequency:
         return actor_steps, update % args.target_frequency == 0
     return actor_steps, actor_due
@@ -752,11 +739,9 @@ def actor_policy(
         if deterministic:
             chosen = actor.deterministic_action(obs, members)
         else:
-            noise = (
-                None
-                if generator is None
-                else torch.randn(*obs.shape[:-1], actor.action_scale.shape[0], generator=generator, device=device)
-            )
+            noise = None  # the global generator's
+            if generator is not None:
+                noise = torch.randn(*obs.shape[:-1], actor.action_scale.shape[0], generator=generator, device=device)
             chosen = actor.sample(obs, noise, members)[0]
         return (chosen[:, 0] if one_member_per_env else chosen[0]).cpu().numpy()
 
@@ -790,17 +775,10 @@ class Generation:
 
 
 def run_generation(
-    args: Args,
-    population: Actor,
-    sac: EnsembleSAC,
-    buffer: ReplayBuffer,
-    distill_optimizer: PerMemberAdam,
-    pop_envs,
-    rng: np.random.Generator,
-    frame_budget: int,
-    device,
+    args: Args, population: Actor, sac: EnsembleSAC, distill_optimizer: PerMemberAdam, pop_envs, rng, frame_budget: int
 ) -> Generation:
     """Steps (a)-(d) of one generation; the caller counts its frames and pays them in SAC updates (step (f))."""
+    buffer, device = sac.buffer, sac.buffer.device  # the replay buffer the population shares with SAC (Alg. 1 l.5)
     # (a) every member plays its episodes with sampled actions; their frames go into the shared buffer (l.7-11)
     member_policy = actor_policy(population, device, deterministic=False, one_member_per_env=True)
     returns, frames, rows = play_episodes(pop_envs, member_policy, args.episodes_per_member, frame_budget, buffer)
@@ -909,9 +887,8 @@ def main(args: Args) -> dict:
         next_print=args.print_freq or math.inf,
         next_checkpoint=args.checkpoint_freq or math.inf,
     )
-    machinery = RunMachinery(
-        args, run, state, sac, buffer, population, distill_optimizer, rng, env, pop_envs, eval_envs, device
-    )  # a --resume restores every piece of the training state here
+    # logs, schedules, checkpoints, signals (below the ruler); a --resume restores every piece of the training state here
+    machinery = RunMachinery(args, run, state, sac, population, distill_optimizer, rng, env, pop_envs, eval_envs)
 
     pay_owed_updates(sac, state, machinery.stop)  # a run resumed after a signal first pays what it still owed
     machinery.generation_boundary()  # log, checkpoint when due
@@ -919,9 +896,7 @@ def main(args: Args) -> dict:
         # ---- (a)-(d) one generation of the population, once the random phase is over
         gen = None
         if population is not None and state.frames >= args.learning_starts:
-            gen = run_generation(
-                args, population, sac, buffer, distill_optimizer, pop_envs, rng, args.total_timesteps - state.frames, device
-            )
+            gen = run_generation(args, population, sac, distill_optimizer, pop_envs, rng, args.total_timesteps - state.frames)
             state.elite = gen.elites[0]
             state.generation += 1
             state.frames += gen.frames
@@ -965,55 +940,34 @@ def main(args: Args) -> dict:
 
 # ---------------------------------------------------------------- run machinery
 
-# Every numeric flag's legal range: (least, greatest, whether the least itself is excluded); NaN lies in none.
+
+def flags_in(names: str, least, greatest=math.inf, least_excluded=False) -> dict:
+    """Each of the space-separated flag `names` with its legal range (least, greatest, whether `least` is excluded)."""
+    return dict.fromkeys(names.split(), (least, greatest, least_excluded))
+
+
+# Every numeric flag's legal range; NaN lies in none.
 NUMERIC_RANGES = {
-    **dict.fromkeys(
-        (
-            "total_timesteps",
-            "buffer_size",
-            "batch_size",
-            "num_q",
-            "critic_hidden",
-            "critic_layers",
-            "actor_hidden",
-            "episodes_per_member",
-            "distill_batch_size",
-            "eval_episodes",
-            "policy_frequency",
-            "tournament_size",
-            "redq_subset",
-            "num_elites",
-        ),
-        (1, math.inf, False),
-    ),
-    **dict.fromkeys(
-        ("pop_size", "distill_steps", "eval_freq", "bias_eval_freq", "threads", "print_freq", "checkpoint_freq"),
-        (0, math.inf, False),
-    ),
-    "sigma_history_len": (2, math.inf, False),
-    "seed": (0, 2**31 - 1, False),
-    **dict.fromkeys(("policy_lr", "q_lr", "alpha_lr", "distill_lr", "alpha_init"), (0.0, math.inf, True)),
-    **dict.fromkeys(
-        ("max_grad_norm", "mutation_scale", "truncation_threshold", "penalty_exponent_hi", "penalty_exponent_lo"),
-        (0.0, math.inf, False),
-    ),
-    **dict.fromkeys(("gamma", "q_fitness_prob", "teacher_elite_prob"), (0.0, 1.0, False)),
-    "tau": (0.0, 1.0, True),
-    "target_frequency": (0, math.inf, False),
-    "learning_starts": (0, math.inf, False),  # this script's own
+    **flags_in("total_timesteps buffer_size batch_size num_q critic_hidden critic_layers actor_hidden episodes_per_member", 1),
+    **flags_in("distill_batch_size eval_episodes policy_frequency tournament_size redq_subset num_elites", 1),
+    **flags_in("pop_size distill_steps eval_freq bias_eval_freq threads print_freq checkpoint_freq", 0),
+    **flags_in("sigma_history_len", 2),
+    **flags_in("seed", 0, 2**31 - 1),
+    **flags_in("policy_lr q_lr alpha_lr distill_lr alpha_init", 0.0, least_excluded=True),
+    **flags_in("max_grad_norm mutation_scale truncation_threshold penalty_exponent_hi penalty_exponent_lo", 0.0),
+    **flags_in("gamma q_fitness_prob teacher_elite_prob", 0.0, 1.0),
+    **flags_in("tau", 0.0, 1.0, least_excluded=True),
+    **flags_in("target_frequency", 0),
+    **flags_in("learning_starts", 0),  # this script's own
 }
 
 
 def legal_range(name: str) -> str:
     least, greatest, least_excluded = NUMERIC_RANGES[name]
+    if greatest == math.inf and least_excluded:
+        return f"a finite number > {least}"
     if greatest == math.inf:
-        return (
-            f"a finite number > {least}"
-            if least_excluded
-            else f"at least {least}"
-            if isinstance(least, int)
-            else f"a finite number >= {least}"
-        )
+        return f"at least {least}" if isinstance(least, int) else f"a finite number >= {least}"
     kind = "a probability " if name.endswith("_prob") else ""
     return f"{kind}in {'(' if least_excluded else '['}{least}, {greatest}]"
 
@@ -1144,15 +1098,9 @@ def make_env(env_id: str, seed: int, video_dir: Optional[str] = None) -> gym.Env
 
 # ---- checkpoints: models, training state, resume
 SCRIPT = os.path.basename(__file__)  # the running file's own name: a copy saved as my_variant.py checkpoints as itself
-RESUME_SAFE_FLAGS = (
-    "total_timesteps",
-    "threads",
-    "print_freq",
-    "checkpoint_freq",
-    "save_model",
-    "track",
-    "wandb_project_name",
-    "wandb_entity",
+# the flags a --resume may change: the budget, the threads, and how the run is watched and kept
+RESUME_SAFE_FLAGS = tuple(
+    "total_timesteps threads print_freq checkpoint_freq save_model track wandb_project_name wandb_entity".split()
 )
 
 
@@ -1168,12 +1116,10 @@ def read_checkpoint(path: str, flag: str) -> dict:
             f"of file, or a pickle that would run code when loaded (refused)"
         )
     script = ckpt.get("script") if isinstance(ckpt, dict) else None
+    if script != SCRIPT and isinstance(script, str):
+        fail(f"{flag} {path} is a checkpoint of {script}: use that script")
     if script != SCRIPT:
-        fail(
-            f"{flag} {path} is a checkpoint of {script}: use that script"
-            if isinstance(script, str)
-            else f"{flag} {path} is not a checkpoint of {SCRIPT}"
-        )
+        fail(f"{flag} {path} is not a checkpoint of {SCRIPT}")
     return ckpt
 
 
@@ -1211,9 +1157,9 @@ def training_state(obj, owned: set, path: str) -> dict:
     """Every piece of training state that `obj`'s attributes hold, found by type, so that a field added to the
     learner, the buffer or the population is saved without an edit here: modules and optimisers (their state_dict),
     tensors (a buffer's preallocated rows up to their filled count, FILLED_ROWS), numbers, strings, devices and
-    containers of them (the random generators are saved apart: random_states). Left out: code (methods, functions), the run's Args, references to tensors
-    that a saved module owns (`owned`) and to the other saved objects. Anything else is a one-line error at the
-    first checkpoint: a field that cannot be restored must not be lost silently."""
+    containers of them (the random generators are saved apart: random_states). Left out: code (methods, functions),
+    the run's Args, references to tensors that a saved module owns (`owned`) and to the other saved objects. Anything
+    else is a one-line error at the first checkpoint: a field that cannot be restored must not be lost silently."""
     if isinstance(obj, nn.Module):
         return {"state_dict": obj.state_dict()}
     filled = {getattr(obj, total): getattr(obj, count) for total, count in FILLED_ROWS.items() if hasattr(obj, total)}
@@ -1448,13 +1394,9 @@ def log_generation(writer: SummaryWriter, gen: Generation, generation: int, glob
         "ea/generation": generation,
     }
     if gen.distill_loss_last is not None:
-        scalars.update(
-            {
-                "ea/distill_loss": gen.distill_loss_last.mean(),
-                "ea/teacher_is_rl": np.mean(~gen.teacher_is_elite),
-                "ea/distill_loss_before": gen.distill_loss_first.mean(),
-            }
-        )
+        scalars["ea/distill_loss"] = gen.distill_loss_last.mean()
+        scalars["ea/teacher_is_rl"] = np.mean(~gen.teacher_is_elite)
+        scalars["ea/distill_loss_before"] = gen.distill_loss_first.mean()
     scalars = {key: float(value) for key, value in scalars.items()}
     for key, value in scalars.items():
         writer.add_scalar(key, value, global_step)
@@ -1627,22 +1569,9 @@ class RunMachinery:
     """Everything around the algorithm's loop: TensorBoard and wandb, the evaluation, Q-bias and progress schedules,
     the NaN guard, signals, checkpoints and --resume, and the final summary."""
 
-    def __init__(
-        self,
-        args: Args,
-        run: Run,
-        state: LoopState,
-        sac: EnsembleSAC,
-        buffer: ReplayBuffer,
-        population: Optional[Actor],
-        distill_optimizer: Optional[PerMemberAdam],
-        rng: np.random.Generator,
-        env,
-        pop_envs,
-        eval_envs,
-        device,
-    ):
-        self.args, self.run, self.state, self.sac, self.buffer, self.device = args, run, state, sac, buffer, device
+    def __init__(self, args, run, state, sac, population, distill_optimizer, rng, env, pop_envs, eval_envs):
+        self.args, self.run, self.state, self.sac = args, run, state, sac
+        self.buffer, self.device = sac.buffer, sac.buffer.device
         self.population, self.distill_optimizer = population, distill_optimizer
         self.rng, self.eval_envs = rng, eval_envs
         self.obs_dim, self.act_dim = env.observation_space.shape[0], env.action_space.shape[0]
@@ -1653,7 +1582,7 @@ class RunMachinery:
                 f"plays random actions only (one update at most, at its last frame)",
                 flush=True,
             )
-        self.bias_generator = torch.Generator(device=device).manual_seed(args.seed + 20_000)  # not training's
+        self.bias_generator = torch.Generator(device=self.device).manual_seed(args.seed + 20_000)  # not training's
         self.bias_env = make_env(args.env_id, args.seed + 20_000) if args.bias_eval_freq else None
         self.all_envs = [env, *pop_envs, *eval_envs] + ([self.bias_env] if self.bias_env else [])
         resumed = run.ckpt is not None
@@ -1662,7 +1591,7 @@ class RunMachinery:
             run.ckpt = None  # restored: the loaded copy (its replay buffer, gigabytes on pixels) is freed now
             print(f"resumed {run.name} at frame {state.frames}", flush=True)
         os.makedirs(run.dir, exist_ok=True)
-        record_provenance(run.dir, device, state.frames if resumed else None)
+        record_provenance(run.dir, self.device, state.frames if resumed else None)
         self.tracking = start_tracking(args, run.name, run.dir)
         # a resume drops what the stopped process logged after its checkpoint (steps past its frame), no more
         self.writer = SummaryWriter(run.dir, purge_step=state.frames + 1 if resumed else None)
@@ -1687,12 +1616,9 @@ class RunMachinery:
 
     def saved_objects(self) -> dict:
         """What holds the training state, found in each by training_state: learner, buffer, population, optimiser."""
-        objects = {
-            "learner": self.sac,
-            "buffer": self.buffer,
-            "population": self.population,
-            "distill_optimizer": self.distill_optimizer,
-        }
+        objects = dict(
+            learner=self.sac, buffer=self.buffer, population=self.population, distill_optimizer=self.distill_optimizer
+        )
         return {name: obj for name, obj in objects.items() if obj is not None}
 
     def save(self) -> None:
@@ -1707,11 +1633,8 @@ class RunMachinery:
                 "random_states": random_states(self.rng, self.bias_generator, self.all_envs),
             },
         )
-        print(
-            f"checkpoint at frame {self.state.frames}: {self.run.checkpoint_path} "
-            f"({os.path.getsize(self.run.checkpoint_path):,} bytes)",
-            flush=True,
-        )
+        size = os.path.getsize(self.run.checkpoint_path)
+        print(f"checkpoint at frame {self.state.frames}: {self.run.checkpoint_path} ({size:,} bytes)", flush=True)
 
     def guard(self, scalars: dict) -> None:
         """The NaN guard: a non-finite loss or temperature ends the run in one line; the last checkpoint stays good."""
@@ -1763,11 +1686,8 @@ class RunMachinery:
         """SIGINT/SIGTERM, seen at a generation boundary: checkpoint, say how to resume, exit with 128 + signal."""
         self.state.checkpoint_frame = self.state.frames
         self.save()
-        print(
-            f"interrupted at frame {self.state.frames}; resume with: python {os.path.relpath(__file__)} --resume {self.run.dir}",
-            file=sys.stderr,
-            flush=True,
-        )
+        resume = f"python {os.path.relpath(__file__)} --resume {self.run.dir}"
+        print(f"interrupted at frame {self.state.frames}; resume with: {resume}", file=sys.stderr, flush=True)
         self.writer.close()
         finish_tracking(self.tracking, None)
         self.stop.restore()
@@ -1788,9 +1708,8 @@ class RunMachinery:
         args, state, writer, sac, population = self.args, self.state, self.writer, self.sac, self.population
         if self.learning_phase_start is None and state.frames >= self.learning_starts:
             self.learning_phase_start = (state.frames, time.time())
-        if self.due("eval", args.eval_freq) or (
-            final and (not state.eval_history or state.eval_history[-1]["frames"] != state.frames)
-        ):
+        final_unrecorded = final and (not state.eval_history or state.eval_history[-1]["frames"] != state.frames)
+        if self.due("eval", args.eval_freq) or final_unrecorded:
             record = {"frames": state.frames, "rl_return": evaluate(sac.actor, self.eval_envs, self.device)}
             if state.elite is not None:
                 record["elite_return"] = evaluate(population, self.eval_envs, self.device, members=[state.elite])
@@ -1806,10 +1725,8 @@ class RunMachinery:
                 writer.add_scalar("q/bias", bias[0], state.frames)
                 writer.add_scalar("q/normalized_bias", bias[1], state.frames)
         if self.due("print", args.print_freq):
-            print(
-                progress_line(state.frames, args.total_timesteps, state.last_eval, self.learning_mark, self.boundary_mark),
-                flush=True,
-            )
+            line = progress_line(state.frames, args.total_timesteps, state.last_eval, self.learning_mark, self.boundary_mark)
+            print(line, flush=True)
 
     def finish(self) -> dict:
         """The final evaluation, the model (--save-model) and the summary line; closes everything."""

@@ -963,18 +963,11 @@ class Generation:
 
 
 def run_generation(
-    args: Args,
-    population: Actor,
-    drq: EnsembleDrQ,
-    buffer: FrameStackReplayBuffer,
-    distill_optimizer: PerMemberAdam,
-    pop_envs,
-    rng: np.random.Generator,
-    step_budget: int,
-    device,
+    args: Args, population: Actor, drq: EnsembleDrQ, distill_optimizer: PerMemberAdam, pop_envs, rng, step_budget: int
 ) -> Generation:
     """Steps (a)-(d) of one generation; the caller counts its frames (agent steps times the action repeat) and
     pays its agent steps in DrQ updates (step (f))."""
+    buffer, device = drq.buffer, drq.buffer.device  # the replay buffer the population shares with DrQ (Alg. 1 l.5)
     # (a) every member plays its episodes with sampled actions; their frames go into the shared buffer (l.7-11)
     member_policy = actor_policy(population, drq.encode, device, deterministic=False, one_member_per_env=True)
     returns, steps, rows = play_episodes(pop_envs, member_policy, args.episodes_per_member, step_budget, buffer)
@@ -986,14 +979,10 @@ def run_generation(
         with torch.no_grad():
             for member, member_rows in enumerate(rows):
                 if member_rows:
-                    q = torch.cat(
-                        [
-                            drq.critic(buffer.stacked(buffer.obs_frames[chunk.cpu()]), buffer.actions[chunk])
-                            for chunk in torch.stack(member_rows).split(256)
-                        ],
-                        1,
-                    )
-                    fitness[member] += float(q.mean())
+                    q = []
+                    for chunk in torch.stack(member_rows).split(256):  # 256 stacked observations at a time
+                        q.append(drq.critic(buffer.stacked(buffer.obs_frames[chunk.cpu()]), buffer.actions[chunk]))
+                    fitness[member] += float(torch.cat(q, 1).mean())
     # (c) rank, keep the elites, tournament selection, refill with copies of elite and RL actor (l.24-25)
     elites, survivors, replaced = select_next_generation(fitness, args.num_elites, args.tournament_size, rng)
     sources = refill_population(population, drq.actor, elites, replaced, distill_optimizer)
@@ -1101,22 +1090,10 @@ def main(args: Args) -> dict:
         next_print=args.print_freq or math.inf,
         next_checkpoint=args.checkpoint_freq or math.inf,
     )
+    # logs, schedules, checkpoints, signals (below the ruler); a --resume restores every piece of the training state here
     machinery = RunMachinery(
-        args,
-        run,
-        state,
-        drq,
-        buffer,
-        population,
-        distill_optimizer,
-        rng,
-        env,
-        pop_envs,
-        eval_envs,
-        obs_shape,
-        learning_starts,
-        device,
-    )  # a --resume restores the state here
+        args, run, state, drq, population, distill_optimizer, rng, env, pop_envs, eval_envs, obs_shape, learning_starts
+    )
 
     pay_owed_updates(drq, state, machinery.stop)  # a run resumed after a signal first pays what it still owed
     machinery.generation_boundary()  # log, checkpoint when due
@@ -1124,17 +1101,8 @@ def main(args: Args) -> dict:
         # ---- (a)-(d) one generation of the population, once the random phase is over
         gen = None
         if population is not None and state.frames >= learning_starts:
-            gen = run_generation(
-                args,
-                population,
-                drq,
-                buffer,
-                distill_optimizer,
-                pop_envs,
-                rng,
-                math.ceil((args.total_timesteps - state.frames) / repeat),
-                device,
-            )
+            step_budget = math.ceil((args.total_timesteps - state.frames) / repeat)
+            gen = run_generation(args, population, drq, distill_optimizer, pop_envs, rng, step_budget)
             state.elite = gen.elites[0]
             state.generation += 1
             state.frames += gen.steps * repeat
@@ -1178,57 +1146,36 @@ def main(args: Args) -> dict:
 
 # ---------------------------------------------------------------- run machinery
 
-# Every numeric flag's legal range: (least, greatest, whether the least itself is excluded); NaN lies in none.
+
+def flags_in(names: str, least, greatest=math.inf, least_excluded=False) -> dict:
+    """Each of the space-separated flag `names` with its legal range (least, greatest, whether `least` is excluded)."""
+    return dict.fromkeys(names.split(), (least, greatest, least_excluded))
+
+
+# Every numeric flag's legal range; NaN lies in none.
 NUMERIC_RANGES = {
-    **dict.fromkeys(
-        (
-            "total_timesteps",
-            "buffer_size",
-            "batch_size",
-            "num_q",
-            "critic_hidden",
-            "critic_layers",
-            "actor_hidden",
-            "episodes_per_member",
-            "distill_batch_size",
-            "eval_episodes",
-            "policy_frequency",
-            "tournament_size",
-            "redq_subset",
-            "num_elites",
-        ),
-        (1, math.inf, False),
-    ),
-    **dict.fromkeys(
-        ("pop_size", "distill_steps", "eval_freq", "bias_eval_freq", "threads", "print_freq", "checkpoint_freq"),
-        (0, math.inf, False),
-    ),
-    "sigma_history_len": (2, math.inf, False),
-    "seed": (0, 2**31 - 1, False),
-    **dict.fromkeys(("policy_lr", "q_lr", "alpha_lr", "distill_lr", "alpha_init"), (0.0, math.inf, True)),
-    **dict.fromkeys(
-        ("max_grad_norm", "mutation_scale", "truncation_threshold", "penalty_exponent_hi", "penalty_exponent_lo"),
-        (0.0, math.inf, False),
-    ),
-    **dict.fromkeys(("gamma", "q_fitness_prob", "teacher_elite_prob"), (0.0, 1.0, False)),
-    "tau": (0.0, 1.0, True),
-    **dict.fromkeys(("frame_stack", "feature_dim", "num_augmentations"), (1, math.inf, False)),  # this script's own
-    "learning_starts": (-1, math.inf, False),
-    "action_repeat": (0, math.inf, False),
-    "image_size": (16, math.inf, False),
+    **flags_in("total_timesteps buffer_size batch_size num_q critic_hidden critic_layers actor_hidden episodes_per_member", 1),
+    **flags_in("distill_batch_size eval_episodes policy_frequency tournament_size redq_subset num_elites", 1),
+    **flags_in("pop_size distill_steps eval_freq bias_eval_freq threads print_freq checkpoint_freq", 0),
+    **flags_in("sigma_history_len", 2),
+    **flags_in("seed", 0, 2**31 - 1),
+    **flags_in("policy_lr q_lr alpha_lr distill_lr alpha_init", 0.0, least_excluded=True),
+    **flags_in("max_grad_norm mutation_scale truncation_threshold penalty_exponent_hi penalty_exponent_lo", 0.0),
+    **flags_in("gamma q_fitness_prob teacher_elite_prob", 0.0, 1.0),
+    **flags_in("tau", 0.0, 1.0, least_excluded=True),
+    **flags_in("frame_stack feature_dim num_augmentations", 1),  # this script's own
+    **flags_in("learning_starts", -1),
+    **flags_in("action_repeat", 0),
+    **flags_in("image_size", 16),
 }
 
 
 def legal_range(name: str) -> str:
     least, greatest, least_excluded = NUMERIC_RANGES[name]
+    if greatest == math.inf and least_excluded:
+        return f"a finite number > {least}"
     if greatest == math.inf:
-        return (
-            f"a finite number > {least}"
-            if least_excluded
-            else f"at least {least}"
-            if isinstance(least, int)
-            else f"a finite number >= {least}"
-        )
+        return f"at least {least}" if isinstance(least, int) else f"a finite number >= {least}"
     kind = "a probability " if name.endswith("_prob") else ""
     return f"{kind}in {'(' if least_excluded else '['}{least}, {greatest}]"
 
@@ -1413,15 +1360,9 @@ class VideoRecorder:
 
 # ---- checkpoints: models, training state, resume
 SCRIPT = os.path.basename(__file__)  # the running file's own name: a copy saved as my_variant.py checkpoints as itself
-RESUME_SAFE_FLAGS = (
-    "total_timesteps",
-    "threads",
-    "print_freq",
-    "checkpoint_freq",
-    "save_model",
-    "track",
-    "wandb_project_name",
-    "wandb_entity",
+# the flags a --resume may change: the budget, the threads, and how the run is watched and kept
+RESUME_SAFE_FLAGS = tuple(
+    "total_timesteps threads print_freq checkpoint_freq save_model track wandb_project_name wandb_entity".split()
 )
 
 
@@ -1437,12 +1378,10 @@ def read_checkpoint(path: str, flag: str) -> dict:
             f"of file, or a pickle that would run code when loaded (refused)"
         )
     script = ckpt.get("script") if isinstance(ckpt, dict) else None
+    if script != SCRIPT and isinstance(script, str):
+        fail(f"{flag} {path} is a checkpoint of {script}: use that script")
     if script != SCRIPT:
-        fail(
-            f"{flag} {path} is a checkpoint of {script}: use that script"
-            if isinstance(script, str)
-            else f"{flag} {path} is not a checkpoint of {SCRIPT}"
-        )
+        fail(f"{flag} {path} is not a checkpoint of {SCRIPT}")
     return ckpt
 
 
@@ -1481,9 +1420,9 @@ def training_state(obj, owned: set, path: str) -> dict:
     """Every piece of training state that `obj`'s attributes hold, found by type, so that a field added to the
     learner, the buffer or the population is saved without an edit here: modules and optimisers (their state_dict),
     tensors (a buffer's preallocated rows up to their filled count, FILLED_ROWS), numbers, strings, devices and
-    containers of them (the random generators are saved apart: random_states). Left out: code (methods, functions), the run's Args, references to tensors
-    that a saved module owns (`owned`) and to the other saved objects. Anything else is a one-line error at the
-    first checkpoint: a field that cannot be restored must not be lost silently."""
+    containers of them (the random generators are saved apart: random_states). Left out: code (methods, functions),
+    the run's Args, references to tensors that a saved module owns (`owned`) and to the other saved objects. Anything
+    else is a one-line error at the first checkpoint: a field that cannot be restored must not be lost silently."""
     if isinstance(obj, nn.Module):
         return {"state_dict": obj.state_dict()}
     filled = {getattr(obj, total): getattr(obj, count) for total, count in FILLED_ROWS.items() if hasattr(obj, total)}
@@ -1736,13 +1675,9 @@ def log_generation(writer: SummaryWriter, gen: Generation, generation: int, glob
         "ea/generation": generation,
     }
     if gen.distill_loss_last is not None:
-        scalars.update(
-            {
-                "ea/distill_loss": gen.distill_loss_last.mean(),
-                "ea/teacher_is_rl": np.mean(~gen.teacher_is_elite),
-                "ea/distill_loss_before": gen.distill_loss_first.mean(),
-            }
-        )
+        scalars["ea/distill_loss"] = gen.distill_loss_last.mean()
+        scalars["ea/teacher_is_rl"] = np.mean(~gen.teacher_is_elite)
+        scalars["ea/distill_loss_before"] = gen.distill_loss_first.mean()
     scalars = {key: float(value) for key, value in scalars.items()}
     for key, value in scalars.items():
         writer.add_scalar(key, value, global_step)
@@ -1918,23 +1853,10 @@ class RunMachinery:
     the NaN guard, signals, checkpoints and --resume, and the final summary."""
 
     def __init__(
-        self,
-        args: Args,
-        run: Run,
-        state: LoopState,
-        drq: EnsembleDrQ,
-        buffer: FrameStackReplayBuffer,
-        population: Optional[Actor],
-        distill_optimizer: Optional[PerMemberAdam],
-        rng: np.random.Generator,
-        env,
-        pop_envs,
-        eval_envs,
-        obs_shape,
-        learning_starts: int,
-        device,
+        self, args, run, state, drq, population, distill_optimizer, rng, env, pop_envs, eval_envs, obs_shape, learning_starts
     ):
-        self.args, self.run, self.state, self.drq, self.buffer, self.device = args, run, state, drq, buffer, device
+        self.args, self.run, self.state, self.drq = args, run, state, drq
+        self.buffer, self.device = drq.buffer, drq.buffer.device
         self.population, self.distill_optimizer = population, distill_optimizer
         self.rng, self.eval_envs = rng, eval_envs
         self.obs_shape, self.act_dim = obs_shape, env.action_low.shape[0]
@@ -1945,13 +1867,13 @@ class RunMachinery:
                 f"plays random actions only (one update at most, at its last frame)",
                 flush=True,
             )
-        nbytes = buffer_bytes(buffer)
+        nbytes = buffer_bytes(self.buffer)
         print(
             f"replay buffer: {nbytes:,} bytes ({nbytes / 2**30:.2f} GiB) for {args.buffer_size} "
-            f"transitions ({buffer.frame_capacity} frames); action repeat {self.repeat}",
+            f"transitions ({self.buffer.frame_capacity} frames); action repeat {self.repeat}",
             flush=True,
         )
-        self.bias_generator = torch.Generator(device=device).manual_seed(args.seed + 20_000)  # not training's
+        self.bias_generator = torch.Generator(device=self.device).manual_seed(args.seed + 20_000)  # not training's
         bias_tail = math.ceil(math.log(0.01) / math.log(args.gamma)) if 0 < args.gamma < 1 else 0  # gamma^tail = 1%
         self.bias_env = make_env(args, args.seed + 20_000, extra_agent_steps=bias_tail) if args.bias_eval_freq else None
         self.all_envs = [env, *pop_envs, *eval_envs] + ([self.bias_env] if self.bias_env else [])
@@ -1961,7 +1883,7 @@ class RunMachinery:
             run.ckpt = None  # restored: the loaded copy (its replay buffer, gigabytes on pixels) is freed now
             print(f"resumed {run.name} at frame {state.frames}", flush=True)
         os.makedirs(run.dir, exist_ok=True)
-        record_provenance(run.dir, device, state.frames if resumed else None)
+        record_provenance(run.dir, self.device, state.frames if resumed else None)
         self.tracking = start_tracking(args, run.name, run.dir)
         # a resume drops what the stopped process logged after its checkpoint (steps past its frame), no more
         self.writer = SummaryWriter(run.dir, purge_step=state.frames + 1 if resumed else None)
@@ -1986,12 +1908,9 @@ class RunMachinery:
 
     def saved_objects(self) -> dict:
         """What holds the training state, found in each by training_state: learner, buffer, population, optimiser."""
-        objects = {
-            "learner": self.drq,
-            "buffer": self.buffer,
-            "population": self.population,
-            "distill_optimizer": self.distill_optimizer,
-        }
+        objects = dict(
+            learner=self.drq, buffer=self.buffer, population=self.population, distill_optimizer=self.distill_optimizer
+        )
         return {name: obj for name, obj in objects.items() if obj is not None}
 
     def save(self) -> None:
@@ -2006,11 +1925,8 @@ class RunMachinery:
                 "random_states": random_states(self.rng, self.bias_generator, self.all_envs),
             },
         )
-        print(
-            f"checkpoint at frame {self.state.frames}: {self.run.checkpoint_path} "
-            f"({os.path.getsize(self.run.checkpoint_path):,} bytes)",
-            flush=True,
-        )
+        size = os.path.getsize(self.run.checkpoint_path)
+        print(f"checkpoint at frame {self.state.frames}: {self.run.checkpoint_path} ({size:,} bytes)", flush=True)
 
     def guard(self, scalars: dict) -> None:
         """The NaN guard: a non-finite loss or temperature ends the run in one line; the last checkpoint stays good."""
@@ -2062,11 +1978,8 @@ class RunMachinery:
         """SIGINT/SIGTERM, seen at a generation boundary: checkpoint, say how to resume, exit with 128 + signal."""
         self.state.checkpoint_frame = self.state.frames
         self.save()
-        print(
-            f"interrupted at frame {self.state.frames}; resume with: python {os.path.relpath(__file__)} --resume {self.run.dir}",
-            file=sys.stderr,
-            flush=True,
-        )
+        resume = f"python {os.path.relpath(__file__)} --resume {self.run.dir}"
+        print(f"interrupted at frame {self.state.frames}; resume with: {resume}", file=sys.stderr, flush=True)
         self.writer.close()
         finish_tracking(self.tracking, None)
         self.stop.restore()
@@ -2087,9 +2000,8 @@ class RunMachinery:
         args, state, writer, drq, population = self.args, self.state, self.writer, self.drq, self.population
         if self.learning_phase_start is None and state.frames >= self.learning_starts:
             self.learning_phase_start = (state.frames, time.time())
-        if self.due("eval", args.eval_freq) or (
-            final and (not state.eval_history or state.eval_history[-1]["frames"] != state.frames)
-        ):
+        final_unrecorded = final and (not state.eval_history or state.eval_history[-1]["frames"] != state.frames)
+        if self.due("eval", args.eval_freq) or final_unrecorded:
             record = {"frames": state.frames, "rl_return": evaluate(drq.actor, drq.encode, self.eval_envs, self.device)}
             if state.elite is not None:
                 record["elite_return"] = evaluate(population, drq.encode, self.eval_envs, self.device, members=[state.elite])
@@ -2114,10 +2026,8 @@ class RunMachinery:
                 writer.add_scalar("q/bias", bias[0], state.frames)
                 writer.add_scalar("q/normalized_bias", bias[1], state.frames)
         if self.due("print", args.print_freq):
-            print(
-                progress_line(state.frames, args.total_timesteps, state.last_eval, self.learning_mark, self.boundary_mark),
-                flush=True,
-            )
+            line = progress_line(state.frames, args.total_timesteps, state.last_eval, self.learning_mark, self.boundary_mark)
+            print(line, flush=True)
 
     def finish(self) -> dict:
         """The final evaluation, the model (--save-model) and the summary line; closes everything."""

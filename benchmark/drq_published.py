@@ -4,8 +4,9 @@
         --out benchmark/results/pixels-100k/published.csv
 
 Two references, read, not run: DrQ's own curve (denisyarats/drq, `data/dmc_planet_bench.csv`, agent DrQ: its
-evaluations at every frame count all its seeds reached, mean and population std over the seeds; batch 512), and the ERL-TD paper's Table 1 at 100k frames (DrQ and ERL-TD (DrQ), mean ± std over 10 runs). The CSV holds
-only the numbers that are plotted, each row with its source.
+evaluations at every frame count all its seeds reached, mean and population std over the seeds; batch 512), and the
+ERL-TD paper's Table 1 at 100k frames (DrQ and ERL-TD (DrQ), mean ± std over 10 runs). The CSV holds only the numbers
+that are plotted, each row with its source.
 """
 
 import argparse

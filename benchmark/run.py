@@ -14,8 +14,8 @@ once it has succeeded, `done.json` (the script's final summary). A job with `don
 a grid, run the same command again. A job without `done.json` whose run folder holds a `checkpoint.pt` (the
 scripts write one every `--checkpoint-freq` frames and on SIGINT/SIGTERM) continues from it with `--resume`, its
 log appended to `log.txt`; one without a checkpoint starts again clean, its partial run removed (and named in its
-log), so that a table never reads two runs of one seed. A failed job (non-zero exit, e.g. the NaN guard, or a summary that is not strict JSON)
-is reported with its log path and does not stop the others.
+log), so that a table never reads two runs of one seed. A failed job (non-zero exit, e.g. the NaN guard, or a summary
+that is not strict JSON) is reported with its log path and does not stop the others.
 
 With Ray, a job runs in a scratch folder of its worker and its files come back when it ends, so a job whose worker
 is lost restarts from scratch. `--ray-shared-out` runs every job in its own folder under `--out` instead: give an

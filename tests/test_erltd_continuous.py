@@ -598,7 +598,7 @@ def generation_setup(pop_size=5, seed=0, **overrides):
 
 
 def generation(args, sac, population, optimizer, envs, buffer, rng):
-    return erl.run_generation(args, population, sac, buffer, optimizer, envs, rng, 10_000, torch.device("cpu"))
+    return erl.run_generation(args, population, sac, optimizer, envs, rng, 10_000)
 
 
 def test_a_generation_leaves_the_elite_alone_and_teaches_and_moves_every_other_member():
@@ -1809,9 +1809,7 @@ def test_the_populations_rollouts_sample_their_actions(script, monkeypatch):
             return play(*a, **k)
 
     monkeypatch.setattr(script, "play_episodes", rollout)
-    generation = script.run_generation(
-        learner.args, population, learner, learner.buffer, optimizer, envs, np.random.default_rng(0), 100, torch.device("cpu")
-    )
+    generation = script.run_generation(learner.args, population, learner, optimizer, envs, np.random.default_rng(0), 100)
     [used] = watched  # one rollout per generation
     assert [len(r) for r in generation.returns] == [1, 1, 1] and used and set(used) == {"sample"}
 
