@@ -522,6 +522,13 @@ def tracked_files(folder, copy):
         ),
         (
             "mujoco-300k",
+            "every-10k/table.md",
+            "--frames "
+            + " ".join(str(frame) for frame in range(10000, 300001, 10000))
+            + " --reference sac-cleanrl --per-seed --reps 20",
+        ),
+        (
+            "mujoco-300k",
             "beside-100k/table.md",
             "--beside results/mujoco-100k/HalfCheetah-v4/erltd @100k --beside results/mujoco-100k/Ant-v4/erltd @100k "
             "--frames 50000 100000 --reference sac-cleanrl --per-seed --reps 20",
