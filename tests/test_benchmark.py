@@ -459,12 +459,13 @@ def test_report_per_seed_table_reads_each_seed(tmp_path):
 
 
 def score_rows(table_text):
-    """The rows of the score table (the first table) of a report.py table.md."""
-    rows = []
+    """The rows of a report.py table.md's score tables: the means and, with --per-seed, each seed's row (the readings
+    cite both); not the frames/s summary."""
+    rows, in_speed_table = [], False
     for line in table_text.splitlines():
-        if line.startswith("| ") and "frames/s" in line:
-            break
-        if line.startswith("| ") and not line.startswith("| env"):
+        if line.startswith("| env"):
+            in_speed_table = "frames/s (mean" in line
+        elif line.startswith("| ") and not in_speed_table:
             rows.append(line)
     return rows
 
@@ -493,12 +494,16 @@ def tracked_files(folder, copy):
         ("hopper-30k", "table.md", "--frames 10000 20000 30000"),
         ("halfcheetah-lag-50k", "table.md", "--frames 10000 20000 30000 50000"),
         ("sac-parity-50k", "eval_return/table.md", "--frames 10000 20000 30000 50000 --tag eval/return"),
-        ("authors-50k", "table.md", "--frames 10000 20000 30000 40000 50000 --tag eval/rl_return --reference authors"),
+        (
+            "authors-50k",
+            "table.md",
+            "--frames 10000 20000 30000 40000 50000 --tag eval/rl_return --learning-from 10000 --reference authors --per-seed",
+        ),
         (
             "sac-settings-50k",
             "table.md",  # beside sac-parity-50k's three sac-cleanrl seeds, the variants' common start
-            "results/sac-parity-50k/HalfCheetah-v4/sac-cleanrl --frames 10000 20000 30000 50000 --reference sac-cleanrl "
-            "--reps 20",
+            "results/sac-parity-50k/HalfCheetah-v4/sac-cleanrl --frames 10000 20000 30000 50000 --per-seed --reference "
+            "sac-cleanrl --reps 20",
         ),
         ("mujoco-100k", "table.md", "--frames 25000 50000 100000 --reps 20"),  # reps: aggregate.md is not compared
         ("mujoco-100k", "last-20k/rl_return/table.md", "--frames 50000 100000 --window 20000 --tag eval/rl_return --reps 20"),
