@@ -3,7 +3,9 @@
 Ant-v4 pays 1 per frame alive, so an ant that only stands earns about 1,000 per episode; the return alone cannot say
 whether a policy walks. This plays the RL actor and, where the run had a population, the elite of an
 erltd_continuous.py checkpoint (a run's checkpoint.pt or a --save-model erltd.pt), deterministically, one episode on
-each of the script's evaluation seeds (--seed + 10,000 + j), and records per episode the distance moved along x
+each of the script's evaluation seeds (--seed + 10,000 + j: the start states of a run's first evaluation and of
+--evaluate-checkpoint; the run's later evaluations reset the same envs unseeded and meet new ones, so these returns
+are not the run's last evaluation's), and records per episode the distance moved along x
 (metres, the torso's x from reset to the last frame), every reward term the environment reports in its info
 (Ant-v4: reward_forward, reward_survive, reward_ctrl; HalfCheetah-v4: reward_run, reward_ctrl), the length and the
 return.
