@@ -546,6 +546,14 @@ def tracked_files(folder, copy):
         ),
         # the tables that benchmark/results/CLAIMS.md cites besides those above
         *[
+            (
+                f"mujoco-300k/{env}",
+                f"../per-env/{env}/table.md",
+                "--frames 50000 100000 200000 300000 --reference sac-cleanrl --reps 20",
+            )
+            for env in ("HalfCheetah-v4", "Ant-v4")
+        ],
+        *[
             (f"mujoco-100k/{env}", f"../paper-steps/{env}/table.md", "--frames 20000 40000 --per-seed --reps 20")
             for env in ("Hopper-v4", "HalfCheetah-v4", "Ant-v4")
         ],
