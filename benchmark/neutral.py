@@ -11,7 +11,8 @@ saved model's tensors (RL actor, critic, population). A configuration's name is 
 only changes the flags below, never the recorded numbers. Bitwise holds on one machine with one set of packages
 (another CPU or venv moves the last digits: on 2026-12-17's machine the committed baseline differs for c38dc09 too,
 which matched it bitwise on the machine before), so on a new machine record the before from a worktree of the earlier
-commit, then check.
+commit, then check: `--scripts-from ../worktree --record before.json` runs that commit's scripts with this file's
+configurations (a configuration added since, like state/erltd-cleanrl, is then compared too).
 """
 
 import argparse
@@ -24,6 +25,8 @@ import subprocess
 import sys
 import tempfile
 import time
+
+from run import VARIANTS
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 STATE = [
@@ -107,16 +110,18 @@ VARIATIONS = {
     "pop-size-0": ["--pop-size", "0"],
     "no-dynamic-batch": ["--no-dynamic-batch"],
 }
+# the state script alone: ERL-TD on sac-cleanrl's SAC core (run.py's erltd-cleanrl, whose flags the pixel script lacks)
+STATE_VARIATIONS = {"erltd-cleanrl": VARIANTS["erltd-cleanrl"]}
 SCRIPTS = {"state": ("erltd_continuous.py", STATE, 600), "pixels": ("erltd_drq_pixels.py", PIXELS, 1000)}
 VOLATILE = ("learning_sps", "run_name", "model_path")
 
 
-def command(script, flags, log_dir):
+def command(script, flags, log_dir, root=ROOT):
     return [
         sys.executable,
         "-W",
         "ignore",
-        os.path.join(ROOT, script),
+        os.path.join(root, script),
         *flags,
         "--threads",
         "1",
@@ -144,17 +149,19 @@ def fingerprint(summary: dict) -> dict:
     return {**{k: v for k, v in summary.items() if k not in VOLATILE}, "weights_sha256": digest.hexdigest()}
 
 
-def run(script, flags, log_dir) -> dict:
-    done = subprocess.run(command(script, flags, log_dir), capture_output=True, text=True, cwd=ROOT)
+def run(script, flags, log_dir, root=ROOT) -> dict:
+    done = subprocess.run(command(script, flags, log_dir, root), capture_output=True, text=True, cwd=root)
     if done.returncode:
         raise SystemExit(f"{script} {' '.join(flags)} failed: {done.stderr.strip().splitlines()[-1:]}")
     return fingerprint(summary_of(done.stdout))
 
 
-def killed_and_resumed(script, flags, checkpoint_freq, log_dir) -> dict:
+def killed_and_resumed(script, flags, checkpoint_freq, log_dir, root=ROOT) -> dict:
     """The run SIGKILLed as soon as its first checkpoint exists, then resumed to its end."""
     flags = flags + ["--checkpoint-freq", str(checkpoint_freq)]
-    killed = subprocess.Popen(command(script, flags, log_dir), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
+    killed = subprocess.Popen(
+        command(script, flags, log_dir, root), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=root
+    )
     found = []
     while not found:
         found = glob.glob(os.path.join(log_dir, "*", "checkpoint.pt"))
@@ -164,29 +171,30 @@ def killed_and_resumed(script, flags, checkpoint_freq, log_dir) -> dict:
     killed.send_signal(signal.SIGKILL)
     killed.wait()
     resumed = subprocess.run(
-        [sys.executable, "-W", "ignore", os.path.join(ROOT, script), "--resume", os.path.dirname(found[0])],
+        [sys.executable, "-W", "ignore", os.path.join(root, script), "--resume", os.path.dirname(found[0])],
         capture_output=True,
         text=True,
-        cwd=ROOT,
+        cwd=root,
     )
     if resumed.returncode:
         raise SystemExit(f"{script} --resume failed: {resumed.stderr.strip().splitlines()[-1:]}")
     return fingerprint(summary_of(resumed.stdout))
 
 
-def fingerprints(only=None) -> dict:
+def fingerprints(only=None, root=ROOT) -> dict:
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         for kind, (script, base, checkpoint_freq) in SCRIPTS.items():
-            for name, flags in VARIATIONS.items():
+            variations = {**VARIATIONS, **(STATE_VARIATIONS if kind == "state" else {})}
+            for name, flags in variations.items():
                 key = f"{kind}/{name}"
                 if only and key not in only:
                     continue
-                out[key] = run(script, base + flags, os.path.join(tmp, key))
+                out[key] = run(script, base + flags, os.path.join(tmp, key), root)
                 print(f"{key}: final_return {out[key]['final_return']}", flush=True)
             key = f"{kind}/killed-and-resumed"
             if not only or key in only:
-                out[key] = killed_and_resumed(script, base, checkpoint_freq, os.path.join(tmp, key))
+                out[key] = killed_and_resumed(script, base, checkpoint_freq, os.path.join(tmp, key), root)
                 print(f"{key}: final_return {out[key]['final_return']}", flush=True)
     return out
 
@@ -197,8 +205,13 @@ def main(argv=None):
     group.add_argument("--record", help="write the fingerprints to this JSON file")
     group.add_argument("--check", help="compare the fingerprints with this JSON file; exit 1 on any difference")
     parser.add_argument("--only", nargs="+", help="only these keys, e.g. state/defaults pixels/backup-var")
+    parser.add_argument(
+        "--scripts-from",
+        default=ROOT,
+        help="run the scripts of this checkout (e.g. a worktree of an earlier commit) with this file's configurations",
+    )
     args = parser.parse_args(argv)
-    found = fingerprints(args.only)
+    found = fingerprints(args.only, os.path.abspath(args.scripts_from))
     if args.record:
         os.makedirs(os.path.dirname(os.path.abspath(args.record)), exist_ok=True)
         with open(args.record, "w") as f:

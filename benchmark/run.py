@@ -157,6 +157,14 @@ AUTHORS_SETTINGS = {
     "target-every-actor-step": ["--target-frequency", "0"],
 }
 VARIANTS.update({f"sac-cleanrl+{name}": VARIANTS["sac-cleanrl"] + flags for name, flags in AUTHORS_SETTINGS.items()})
+# the chain from sac-cleanrl to erltd-cleanrl, one change a link (chain-300k), and the mutation on that core
+VARIANTS.update(
+    {
+        "sac-cleanrl+tv-critics": VARIANTS["sac-cleanrl"] + ["--num-q", "4", "--backup", "tv", "--actor-q", "mean"],
+        "erltd-cleanrl+fixed-batch": VARIANTS["erltd-cleanrl"] + ["--no-dynamic-batch"],
+        "erltd-cleanrl+gaussian": VARIANTS["erltd-cleanrl"] + ["--mutation", "gaussian"],
+    }
+)
 
 
 def script_for(env_id: str) -> str:
