@@ -310,6 +310,90 @@ def score_matrix(groups, env, variant, frame, window=0):
     return [v for v in (value_at(run, frame, window) for run in groups.get((env, variant), [])) if v is not None]
 
 
+ALPHA = 0.05  # the reading rule's level, two-sided (benchmark/results/README.md)
+MIN_SEEDS = 3  # fewer seeds on either side give no verdict
+
+
+def welch(mine, theirs):
+    """Welch's unequal-variance t test of mean(mine) - mean(theirs): (difference, half-width of the 95% interval,
+    two-sided p); the half-width is also the smallest difference that would give p < ALPHA at these spreads. With no
+    spread on either side the interval is 0 wide and p is nan (no test)."""
+    from scipy import stats
+
+    mine, theirs = np.asarray(mine, dtype=float), np.asarray(theirs, dtype=float)
+    difference = float(mine.mean() - theirs.mean())
+    v_mine, v_theirs = mine.var(ddof=1) / len(mine), theirs.var(ddof=1) / len(theirs)
+    se = float(np.sqrt(v_mine + v_theirs))
+    if se == 0.0:
+        return difference, 0.0, float("nan")
+    df = (v_mine + v_theirs) ** 2 / (v_mine**2 / (len(mine) - 1) + v_theirs**2 / (len(theirs) - 1))
+    half_width = float(stats.t.ppf(1 - ALPHA / 2, df) * se)
+    return difference, half_width, float(2 * stats.t.sf(abs(difference) / se, df))
+
+
+def separation(mine, theirs):
+    """'above' / 'below' where every seed of `mine` lies beyond every seed of `theirs`, else 'no'."""
+    if min(mine) > max(theirs):
+        return "above"
+    if max(mine) < min(theirs):
+        return "below"
+    return "no"
+
+
+def verdict(mine, theirs):
+    """The rule's verdict on `mine` against `theirs`, mechanically: ahead / behind when Welch's p < ALPHA and every
+    seed lies beyond every seed on that side, both; the seeds cannot tell otherwise (saying which clause fails when
+    only one holds); no verdict with fewer than MIN_SEEDS seeds on either side."""
+    if min(len(mine), len(theirs)) < MIN_SEEDS:
+        return f"no verdict (fewer than {MIN_SEEDS} seeds)"
+    difference, _, p = welch(mine, theirs)
+    beyond = separation(mine, theirs)
+    significant = p < ALPHA  # nan (no spread) is never significant
+    if significant and beyond == ("above" if difference > 0 else "below"):
+        return "ahead" if difference > 0 else "behind"
+    if significant:
+        return "the seeds cannot tell (p < 0.05, but the seeds overlap)"
+    if beyond != "no":
+        return f"the seeds cannot tell (every seed {beyond}, but p >= 0.05)"
+    return "the seeds cannot tell"
+
+
+def diff_table(groups, frames, tag, comparisons, window=0, digits=1):
+    """diff.md: for each env and (theirs, mine) comparison, at each frame count, the difference of means and the
+    rule's computed test (welch, separation, verdict)."""
+    number = lambda v: "—" if not np.isfinite(v) else f"{v:+.{digits}f}"
+    how = f" (each seed's mean over the {window:,} frames up to the column)" if window else ""
+    lines = [
+        f"`{tag}`{how}: each comparison's difference of means (mine − theirs) and the reading rule's test "
+        f"(benchmark/results/README.md): Welch's 95% t interval and two-sided p, whether every seed lies beyond every "
+        f"seed, the smallest difference that would give p < {ALPHA} at these seeds and spreads (the interval's "
+        f"half-width), and the verdict that follows",
+        "",
+        "| env | mine | theirs | frames | seeds | difference | Welch 95% CI | p | every seed beyond | smallest detectable "
+        "| verdict |",
+        "|-|-|-|-|-|-|-|-|-|-|-|",
+    ]
+    envs = sorted({env for env, _ in groups})
+    for env in envs:
+        for theirs, mine in comparisons:
+            if (env, mine) not in groups or (env, theirs) not in groups:
+                continue
+            for f in frames:
+                a, b = score_matrix(groups, env, mine, f, window), score_matrix(groups, env, theirs, f, window)
+                if len(a) < 2 or len(b) < 2:  # no spread to test: the seeds' count and the rule's answer only
+                    answer = verdict(a, b) if a and b else "—"
+                    lines.append(f"| {env} | {mine} | {theirs} | {f:,} | {len(a)} v {len(b)} | — | — | — | — | — | {answer} |")
+                    continue
+                difference, half, p = welch(a, b)
+                interval = f"[{number(difference - half)}, {number(difference + half)}]"
+                lines.append(
+                    f"| {env} | {mine} | {theirs} | {f:,} | {len(a)} v {len(b)} | {number(difference)} | {interval} | "
+                    f"{'—' if not np.isfinite(p) else f'{p:.3f}'} | {separation(a, b)} | {abs(half):.{digits}f} | "
+                    f"{verdict(a, b)} |"
+                )
+    return lines
+
+
 def aggregate_tables(groups, frames, tag, reference, reps=2000, window=0, digits=1, seed=0):
     """The rliable statistics (module docstring); returns (markdown lines, {frame: {variant: (iqm, low, high)}})."""
     from rliable import library as rly
@@ -516,6 +600,14 @@ def main(argv=None):
         help="more runs, from another grid of the same setting: their variants are named '<variant> LABEL'",
     )
     parser.add_argument(
+        "--pair",
+        nargs=2,
+        action="append",
+        default=[],
+        metavar=("THEIRS", "MINE"),
+        help="diff.md compares MINE against THEIRS (repeat for a chain of links); default: every variant against --reference",
+    )
+    parser.add_argument(
         "--per-seed", action="store_true", help="add a table of each seed's values and frames/s below the mean +/- std ones"
     )
     parser.add_argument(
@@ -566,6 +658,14 @@ def main(argv=None):
         f.write(text + "\n")
     print(text)
     print(f"wrote {os.path.join(out, 'curves.png')} and {os.path.join(out, 'table.md')}")
+    variants = sorted({variant for _, variant in groups})
+    comparisons = [tuple(pair) for pair in args.pair] or [(args.reference, v) for v in variants if v != args.reference]
+    lines = diff_table(groups, args.frames, args.tag, comparisons, args.window, args.digits)
+    if len(lines) > 4:  # a comparison whose two variants both have runs
+        with open(os.path.join(out, "diff.md"), "w") as f:
+            f.write("\n".join(lines) + "\n")
+        print("\n".join(lines))
+        print(f"wrote {os.path.join(out, 'diff.md')}")
     try:
         import rliable  # noqa: F401
     except ImportError:

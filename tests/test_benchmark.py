@@ -557,6 +557,27 @@ def tracked_files(folder, copy):
             (f"mujoco-100k/{env}", f"../paper-steps/{env}/table.md", "--frames 20000 40000 --per-seed --reps 20")
             for env in ("Hopper-v4", "HalfCheetah-v4", "Ant-v4")
         ],
+        *[
+            (
+                f"mujoco-100k/{env}",
+                f"../paper-steps/{env}/rl_return/table.md",
+                "--frames 20000 40000 --per-seed --tag eval/rl_return --reps 20",
+            )
+            for env in ("Hopper-v4", "HalfCheetah-v4", "Ant-v4")
+        ],
+        ("mujoco-100k", "rl_return/table.md", "--frames 25000 50000 100000 --tag eval/rl_return --reps 20"),
+        ("mujoco-100k", "last-20k/table.md", "--frames 50000 100000 --window 20000 --reps 20"),
+        # the Hopper-v4 ablations (CLAIMS rows 8-10): the ablations against erltd
+        *[
+            (
+                "mujoco-100k/Hopper-v4",
+                f"../hopper-ablations/{sub}table.md",
+                f"{frames} --reference erltd --reps 20{tag}",
+            )
+            for sub, frames in (("", "--frames 25000 50000 100000"), ("last-20k/", "--frames 50000 100000 --window 20000"))
+            for tag in ("", " --tag eval/rl_return")
+            for sub in [sub + ("rl_return/" if tag else "")]
+        ],
         (
             "mujoco-100k/Hopper-v4",
             "../hopper-ablations/normalized_bias/table.md",
@@ -580,6 +601,11 @@ def test_report_regenerates_a_committed_table_from_what_is_committed(tmp_path, f
     assert report.main([tracked_files(results, tmp_path / "tracked"), *flags, "--out", str(tmp_path)]) == 0
     regenerated = (tmp_path / "table.md").read_text()
     assert score_rows(regenerated) == score_rows(committed) and score_rows(committed)
+    # the rule's computed test beside it (issue 51): committed wherever the table has a comparison, and the same
+    committed_diff = os.path.join(os.path.dirname(os.path.join(results, table)), "diff.md")
+    if (tmp_path / "diff.md").exists():
+        assert os.path.isfile(committed_diff), f"{committed_diff} is not committed"
+        assert score_rows((tmp_path / "diff.md").read_text()) == score_rows(open(committed_diff).read())
 
 
 def write_events(folder, run_name, points):
@@ -589,6 +615,61 @@ def write_events(folder, run_name, points):
     for step, value in points:
         writer.add_scalar("eval/return", value, step)
     writer.close()
+
+
+def test_welch_interval_and_p_match_scipy_on_a_hand_case():
+    """The rule's test: Welch's t interval and two-sided p, as scipy computes them (equal_var=False)."""
+    from scipy import stats
+
+    mine, theirs = [6243.8, 5900.1, 6588.8], [10443.3, 10143.3, 10750.0]
+    difference, half_width, p = report.welch(mine, theirs)
+    reference = stats.ttest_ind(mine, theirs, equal_var=False)
+    low, high = reference.confidence_interval(0.95)
+    assert difference == pytest.approx(np.mean(mine) - np.mean(theirs), rel=1e-12)
+    assert p == pytest.approx(reference.pvalue, rel=1e-9)
+    assert (difference - half_width, difference + half_width) == (pytest.approx(low, rel=1e-9), pytest.approx(high, rel=1e-9))
+    # by hand: sample variances, Welch-Satterthwaite df
+    va, vb = np.var(mine, ddof=1) / 3, np.var(theirs, ddof=1) / 3
+    df = (va + vb) ** 2 / (va**2 / 2 + vb**2 / 2)
+    assert half_width == pytest.approx(stats.t.ppf(0.975, df) * np.sqrt(va + vb), rel=1e-12)
+
+
+def test_verdict_follows_the_rule_and_changes_when_one_seed_crosses():
+    theirs = [100.0, 110.0, 120.0]
+    assert report.verdict([200.0, 210.0, 220.0], theirs) == "ahead"
+    assert report.verdict([0.0, 10.0, 20.0], theirs) == "behind"
+    # one seed crosses below the best of theirs: no longer every seed beyond, so no verdict either way
+    crossed = report.verdict([115.0, 210.0, 220.0], theirs)
+    assert crossed.startswith("the seeds cannot tell")
+    # every seed beyond, but with this spread Welch's p is above 0.05: the clauses disagree, no claim
+    wide = [121.0, 400.0, 900.0]
+    assert report.separation(wide, theirs) == "above" and report.welch(wide, theirs)[2] > 0.05
+    assert report.verdict(wide, theirs) == "the seeds cannot tell (every seed above, but p >= 0.05)"
+    # Welch's p below 0.05, but one seed of theirs beyond the lowest of mine: the clauses disagree, no claim
+    tight, one_far = [10.0 + 0.1 * i for i in range(10)], [0.1 * i for i in range(9)] + [10.05]
+    assert report.welch(tight, one_far)[2] < 0.05 and report.separation(tight, one_far) == "no"
+    assert report.verdict(tight, one_far) == "the seeds cannot tell (p < 0.05, but the seeds overlap)"
+    # two seeds never give a verdict, however far apart
+    assert report.verdict([900.0, 910.0], theirs).startswith("no verdict")
+    assert report.verdict([100.0, 110.0, 120.0], [100.0, 110.0, 120.0]) == "the seeds cannot tell"
+
+
+def test_diff_table_writes_each_comparison_and_pairs(tmp_path):
+    """diff.md: every variant against --reference by default; with --pair only the pairs, in their order."""
+    finals = {"sac": [100.0, 110.0, 120.0], "erltd": [200.0, 210.0, 220.0], "tv": [105.0, 115.0, 125.0]}
+    for variant, values in finals.items():
+        for seed, value in enumerate(values, start=1):
+            write_events(str(tmp_path / "runs"), f"EnvA-v0__{variant}__{seed}__1", [(0, 0.0), (1000, value)])
+    assert report.main([str(tmp_path / "runs"), "--frames", "1000", "--reference", "sac", "--reps", "20"]) == 0
+    rows = [line for line in (tmp_path / "runs" / "diff.md").read_text().splitlines() if line.startswith("| EnvA")]
+    assert [row.split(" | ")[1:3] for row in rows] == [["erltd", "sac"], ["tv", "sac"]]
+    assert rows[0].endswith("| ahead |") and "+100.0" in rows[0]
+    out = tmp_path / "chain"
+    flags = ["--frames", "1000", "--reference", "sac", "--reps", "20", "--out", str(out)]
+    assert report.main([str(tmp_path / "runs"), *flags, "--pair", "sac", "tv", "--pair", "tv", "erltd"]) == 0
+    rows = [line for line in (out / "diff.md").read_text().splitlines() if line.startswith("| EnvA")]
+    assert [row.split(" | ")[1:3] for row in rows] == [["tv", "sac"], ["erltd", "tv"]]
+    assert rows[0].endswith("| the seeds cannot tell |") and rows[1].endswith("| ahead |")
 
 
 def test_aggregate_statistics_on_known_values(tmp_path):
