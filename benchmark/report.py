@@ -316,23 +316,32 @@ MIN_SEEDS = 3  # fewer seeds on either side give no verdict
 
 def welch(mine, theirs):
     """Welch's unequal-variance t test of mean(mine) - mean(theirs): (difference, half-width of the 95% interval,
-    two-sided p); the half-width is also the smallest difference that would give p < ALPHA at these spreads. With no
-    spread on either side the interval is 0 wide and p is nan (no test)."""
+    two-sided p); the half-width is also the smallest difference that would give p < ALPHA at these spreads.
+    `theirs` a number: the one-sample t test of mean(mine) against that level. With no spread on either side the
+    interval is 0 wide and p is nan (no test)."""
     from scipy import stats
 
-    mine, theirs = np.asarray(mine, dtype=float), np.asarray(theirs, dtype=float)
+    mine = np.asarray(mine, dtype=float)
+    level = np.ndim(theirs) == 0
+    theirs = np.asarray([theirs] if level else theirs, dtype=float)
     difference = float(mine.mean() - theirs.mean())
-    v_mine, v_theirs = mine.var(ddof=1) / len(mine), theirs.var(ddof=1) / len(theirs)
+    v_mine = mine.var(ddof=1) / len(mine)
+    v_theirs = 0.0 if level else theirs.var(ddof=1) / len(theirs)
     se = float(np.sqrt(v_mine + v_theirs))
     if se == 0.0:
         return difference, 0.0, float("nan")
-    df = (v_mine + v_theirs) ** 2 / (v_mine**2 / (len(mine) - 1) + v_theirs**2 / (len(theirs) - 1))
+    if level:
+        df = len(mine) - 1
+    else:
+        df = (v_mine + v_theirs) ** 2 / (v_mine**2 / (len(mine) - 1) + v_theirs**2 / (len(theirs) - 1))
     half_width = float(stats.t.ppf(1 - ALPHA / 2, df) * se)
     return difference, half_width, float(2 * stats.t.sf(abs(difference) / se, df))
 
 
 def separation(mine, theirs):
-    """'above' / 'below' where every seed of `mine` lies beyond every seed of `theirs`, else 'no'."""
+    """'above' / 'below' where every seed of `mine` lies beyond every seed of `theirs` (or beyond the level
+    `theirs`), else 'no'."""
+    theirs = [theirs] if np.ndim(theirs) == 0 else theirs
     if min(mine) > max(theirs):
         return "above"
     if max(mine) < min(theirs):
@@ -341,10 +350,10 @@ def separation(mine, theirs):
 
 
 def verdict(mine, theirs):
-    """The rule's verdict on `mine` against `theirs`, mechanically: ahead / behind when Welch's p < ALPHA and every
-    seed lies beyond every seed on that side, both; the seeds cannot tell otherwise (saying which clause fails when
-    only one holds); no verdict with fewer than MIN_SEEDS seeds on either side."""
-    if min(len(mine), len(theirs)) < MIN_SEEDS:
+    """The rule's verdict on `mine` against `theirs` (seeds, or a level), mechanically: ahead / behind when Welch's
+    p < ALPHA and every seed lies beyond every seed on that side, both; the seeds cannot tell otherwise (saying which
+    clause fails when only one holds); no verdict with fewer than MIN_SEEDS seeds on either side."""
+    if min(len(mine), MIN_SEEDS if np.ndim(theirs) == 0 else len(theirs)) < MIN_SEEDS:
         return f"no verdict (fewer than {MIN_SEEDS} seeds)"
     difference, _, p = welch(mine, theirs)
     beyond = separation(mine, theirs)
@@ -356,6 +365,14 @@ def verdict(mine, theirs):
     if beyond != "no":
         return f"the seeds cannot tell (every seed {beyond}, but p >= 0.05)"
     return "the seeds cannot tell"
+
+
+def level_of(name):
+    """A --pair THEIRS that is a number (e.g. 0 for a bias): a level to test against, not a variant."""
+    try:
+        return float(name)
+    except ValueError:
+        return None
 
 
 def diff_table(groups, frames, tag, comparisons, window=0, digits=1):
@@ -376,18 +393,22 @@ def diff_table(groups, frames, tag, comparisons, window=0, digits=1):
     envs = sorted({env for env, _ in groups})
     for env in envs:
         for theirs, mine in comparisons:
-            if (env, mine) not in groups or (env, theirs) not in groups:
+            level = level_of(theirs)
+            if (env, mine) not in groups or (level is None and (env, theirs) not in groups):
                 continue
             for f in frames:
-                a, b = score_matrix(groups, env, mine, f, window), score_matrix(groups, env, theirs, f, window)
-                if len(a) < 2 or len(b) < 2:  # no spread to test: the seeds' count and the rule's answer only
-                    answer = verdict(a, b) if a and b else "—"
-                    lines.append(f"| {env} | {mine} | {theirs} | {f:,} | {len(a)} v {len(b)} | — | — | — | — | — | {answer} |")
+                a = score_matrix(groups, env, mine, f, window)
+                b = score_matrix(groups, env, theirs, f, window) if level is None else level
+                if len(a) < 2 or (level is None and len(b) < 2):  # no spread to test: the seeds' count and the verdict
+                    answer = verdict(a, b) if a and (level is not None or b) else "—"
+                    count = f"{len(a)} v {'level' if level is not None else len(b)}"
+                    lines.append(f"| {env} | {mine} | {theirs} | {f:,} | {count} | — | — | — | — | — | {answer} |")
                     continue
                 difference, half, p = welch(a, b)
                 interval = f"[{number(difference - half)}, {number(difference + half)}]"
+                count = f"{len(a)} v {'level' if level is not None else len(b)}"
                 lines.append(
-                    f"| {env} | {mine} | {theirs} | {f:,} | {len(a)} v {len(b)} | {number(difference)} | {interval} | "
+                    f"| {env} | {mine} | {theirs} | {f:,} | {count} | {number(difference)} | {interval} | "
                     f"{'—' if not np.isfinite(p) else f'{p:.3f}'} | {separation(a, b)} | {abs(half):.{digits}f} | "
                     f"{verdict(a, b)} |"
                 )

@@ -632,6 +632,13 @@ def test_welch_interval_and_p_match_scipy_on_a_hand_case():
     va, vb = np.var(mine, ddof=1) / 3, np.var(theirs, ddof=1) / 3
     df = (va + vb) ** 2 / (va**2 / 2 + vb**2 / 2)
     assert half_width == pytest.approx(stats.t.ppf(0.975, df) * np.sqrt(va + vb), rel=1e-12)
+    # against a level (a bias against 0): the one-sample t test
+    bias = [0.227, 0.573, 0.719]
+    difference, half_width, p = report.welch(bias, 0.0)
+    reference = stats.ttest_1samp(bias, 0.0)
+    assert p == pytest.approx(reference.pvalue, rel=1e-9)
+    assert difference - half_width == pytest.approx(reference.confidence_interval(0.95).low, rel=1e-9)
+    assert report.separation(bias, 0.0) == "above" and report.verdict(bias, 0.0).startswith("the seeds cannot tell")
 
 
 def test_verdict_follows_the_rule_and_changes_when_one_seed_crosses():

@@ -1,5 +1,6 @@
 """benchmark/results/CLAIMS.md, the paper's claims against our grids: every number it cites is in a committed file
-that its row names, and every verdict is one of the reading rule's five."""
+that its row names, every verdict is one of the reading rule's five, and each verdict follows from the diff.md row
+that its primary reading names."""
 
 import os
 import re
@@ -14,14 +15,42 @@ NUMBER = r"-?\d[\d,]*\.\d+"  # a cited number carries a decimal point (frames, s
 
 
 def claim_rows(text):
-    """(number, claim, ours, verdict, differs, files) of each row of the claims table."""
+    """(number, claim, primary, ours, verdict, differs, files) of each row of the claims table."""
     rows = []
     for line in text.splitlines():
         if re.match(r"\| \d+ \|", line):
             cells = [cell.strip() for cell in line.strip().strip("|").split(" | ")]
-            assert len(cells) == 6, f"row {cells[0]} has {len(cells)} cells, not 6"
+            assert len(cells) == 7, f"row {cells[0]} has {len(cells)} cells, not 7"
             rows.append(cells)
     return rows
+
+
+# a primary reading's cell: `<grid>/diff.md` ENV · MINE against THEIRS · FRAMES → VERDICT; claimed DIRECTION
+PRIMARY = re.compile(
+    r"`(?P<file>[^`]+diff\.md)` (?P<env>\S+) · (?P<mine>\S+) against (?P<theirs>\S+) · (?P<frames>[\d,]+) → "
+    r"(?P<read>ahead|behind|the seeds cannot tell); claimed (?P<claimed>ahead|behind)"
+)
+# which verdicts a cell admits: in the claimed direction, against it, or neither
+ADMITS = {
+    "claimed": ("reproduced", "not reproduced"),
+    "against": ("the opposite",),
+    "the seeds cannot tell": ("the seeds cannot tell", "not reproduced"),
+}
+
+
+def diff_verdict(path, env, mine, theirs, frames):
+    """The verdict of the row of a report.py diff.md for env, mine against theirs, at frames."""
+    for line in open(path).read().splitlines():
+        cells = [cell.strip() for cell in line.strip().strip("|").split(" | ")]
+        if cells[:4] == [env, mine, theirs, frames]:
+            return cells[-1]
+    raise AssertionError(f"{path} has no row {env} {mine} against {theirs} at {frames}")
+
+
+def admitted(read, claimed):
+    if read.startswith("the seeds cannot tell"):
+        return ADMITS["the seeds cannot tell"]
+    return ADMITS["claimed" if read == claimed else "against"]
 
 
 def cited_numbers(cell):
@@ -66,7 +95,7 @@ def test_the_table_has_every_papers_claim_listed_in_the_issue():
 
 @pytest.mark.parametrize("row", ROWS, ids=[f"claim{row[0]}" for row in ROWS])
 def test_every_cited_number_is_in_a_committed_file_that_its_row_names(row):
-    number, _, ours, verdict, _, files = row
+    number, _, _, ours, verdict, _, files = row
     verdict = verdict.strip("*")
     assert verdict in VERDICTS, f"claim {number}: verdict {verdict!r} is not one of {VERDICTS}"
     paths = [os.path.normpath(os.path.join(RESULTS, name)) for name in re.findall(r"`([^`]+)`", files)]
@@ -94,7 +123,34 @@ def test_the_check_reads_pairs_whole_and_fails_on_a_number_that_is_not_in_the_fi
 def test_the_readmes_count_of_verdicts_is_the_tables():
     readme = open(os.path.join(ROOT, "README.md")).read()
     line = " ".join(readme[readme.index("The paper's claims, one row each") :][:700].split())
-    counted = {verdict: sum(row[3].strip("*") == verdict for row in ROWS) for verdict in VERDICTS}
+    counted = {verdict: sum(row[4].strip("*") == verdict for row in ROWS) for verdict in VERDICTS}
     assert f"of {len(ROWS)} quantitative claims" in line
     for verdict, n in counted.items():
         assert re.search(rf"\b{n} (where )?{verdict}\b", line), f"README says another count of '{verdict}' than {n}"
+
+
+@pytest.mark.parametrize("row", ROWS, ids=[f"claim{row[0]}" for row in ROWS])
+def test_every_measured_verdict_follows_from_its_primary_cell(row):
+    """A seed-tested verdict names its primary cell; the cell's row in its diff.md says what the row says it says, and
+    the verdict is one that the cell admits (issue 51: the verdict from one computed test, not a chosen reading)."""
+    number, _, primary, _, verdict, _, files = row
+    verdict = verdict.strip("*")
+    found = PRIMARY.search(primary)
+    if verdict == "not tested" or "speed" in primary:
+        assert found is None or verdict != "not tested", f"claim {number}: not tested but a primary cell"
+        return
+    assert found, f"claim {number}: verdict {verdict!r} without a primary cell `<grid>/diff.md` ENV · A against B · F"
+    path = os.path.join(RESULTS, found["file"])
+    assert committed(path) and f"`{found['file']}`" in files, f"claim {number}: {found['file']} not committed or not named"
+    read = diff_verdict(path, found["env"], found["mine"], found["theirs"], found["frames"])
+    assert read.startswith(found["read"]), f"claim {number}: the cell reads {read!r}, the row says {found['read']!r}"
+    assert verdict in admitted(found["read"], found["claimed"]), f"claim {number}: {verdict!r} does not follow from {read!r}"
+
+
+def test_the_primary_check_refuses_a_verdict_the_cell_does_not_admit():
+    assert admitted("behind", "ahead") == ("the opposite",)
+    assert "reproduced" not in admitted("the seeds cannot tell", "ahead")
+    assert admitted("ahead", "ahead")[0] == "reproduced"
+    path = os.path.join(RESULTS, "mujoco-300k", "diff.md")
+    assert diff_verdict(path, "Ant-v4", "erltd", "sac-cleanrl", "300,000") == "behind"
+    assert diff_verdict(path, "Ant-v4", "erltd", "sac-cleanrl", "50,000").startswith("the seeds cannot tell")
