@@ -203,7 +203,9 @@ def provenance_warnings(groups):
                 unrecorded.append(label)
             recorded += bool(records)
             for record in records:
-                code = record.get("script") or f"{variant} ({record.get('code_dir')})"
+                # a reference is its variant's code, named by its commit whatever the checkout's path (drq-authors
+                # seed 3 ran from another path of the same commit)
+                code = record.get("script") or f"{variant} (their code)"
                 algorithm = (
                     (record.get("script_sha256") or "")[:12]
                     or (

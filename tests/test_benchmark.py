@@ -254,15 +254,19 @@ def test_report_warns_once_per_kind_when_a_tables_runs_mix_provenance(tmp_path, 
     job = tmp_path / "job"
     write_run(job / "runs", "cartpole-swingup", "drq-authors", 1, [(0, 1.0), (1000, 2.0)])
     write_run(tmp_path / "job2" / "runs", "cartpole-swingup", "drq-authors", 2, [(0, 1.0), (1000, 2.0)])
-    for folder, diff in ((job, None), (tmp_path / "job2", "d" * 64)):
-        write_provenance(
-            folder, script=None, script_sha256=None, code_dir="/src/drq", code_commit="dd040f1", code_diff_sha256=diff
-        )
+    write_run(tmp_path / "job3" / "runs", "cartpole-swingup", "drq-authors", 3, [(0, 1.0), (1000, 2.0)])
+    # job3: the same commit from a checkout at another path, one code with job
+    for folder, diff, path in (
+        (job, None, "/src/drq"),
+        (tmp_path / "job2", "d" * 64, "/src/drq"),
+        (tmp_path / "job3", None, "/x/drq"),
+    ):
+        write_provenance(folder, script=None, script_sha256=None, code_dir=path, code_commit="dd040f1", code_diff_sha256=diff)
     assert report.main([str(tmp_path), "--frames", "1000", "--reps", "10"]) == 0
     lines = [l for l in capsys.readouterr().out.splitlines() if l.startswith("mixed provenance")]
     assert lines == [
-        "mixed provenance: drq-authors (/src/drq) runs mix versions of the algorithm: dd040f1: cartpole-swingup "
-        "drq-authors seed 1; dd040f1+dddddddd: cartpole-swingup drq-authors seed 2",
+        "mixed provenance: drq-authors (their code) runs mix versions of the algorithm: dd040f1: cartpole-swingup "
+        "drq-authors seed 1, cartpole-swingup drq-authors seed 3; dd040f1+dddddddd: cartpole-swingup drq-authors seed 2",
         "mixed provenance: erltd_drq_pixels.py runs mix versions of the algorithm: aaaaaaaaaaaa: cartpole-swingup "
         "erltd seed 1, cartpole-swingup erltd seed 2, cartpole-swingup sac seed 1, cartpole-swingup sac seed 2, "
         "cartpole-swingup sac seed 3; bbbbbbbbbbbb: cartpole-swingup erltd seed 3",
@@ -578,6 +582,21 @@ def tracked_files(folder, copy):
             for tag in ("", " --tag eval/rl_return")
             for sub in [sub + ("rl_return/" if tag else "")]
         ],
+        # CLAIMS rows 22-23: a level against 0 (one-sample), every bias evaluation's 10k mark
+        (
+            "mujoco-100k/Hopper-v4/erltd",
+            "../../hopper-ablations/sigma-level/table.md",
+            "--tag q/sigma_mean --frames "
+            + " ".join(str(frame) for frame in range(10000, 100001, 10000))
+            + " --per-seed --digits 3 --reference erltd --pair 0 erltd --reps 20",
+        ),
+        (
+            "mujoco-100k/Hopper-v4/erltd",
+            "../../hopper-ablations/bias-level/table.md",
+            "results/mujoco-100k/Hopper-v4/mean --tag q/normalized_bias --frames "
+            + " ".join(str(frame) for frame in range(10000, 100001, 10000))
+            + " --per-seed --digits 3 --reference erltd --pair 0 mean --pair 0 erltd --reps 20",
+        ),
         (
             "mujoco-100k/Hopper-v4",
             "../hopper-ablations/normalized_bias/table.md",
