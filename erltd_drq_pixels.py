@@ -16,8 +16,9 @@ import random
 import signal
 import sys
 import time
+import typing
 from dataclasses import asdict, dataclass, field
-from typing import Callable, Literal, NamedTuple, Optional
+from typing import Annotated, Callable, Literal, NamedTuple, Optional
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # software rendering on machines without a display (set before mujoco)
 
@@ -34,97 +35,99 @@ CAMERA_ID = {"quadruped": 2}
 
 
 @dataclass
-class Args:
+class Args:  # a number's legal range is its Range, checked at start; a table's flag lists its entries in --help
     # The paper's method, in Algorithm 1's order: environment and budget
     env_id: str = "cartpole-swingup"
     """the DeepMind Control task as domain-task (cartpole-swingup, walker-walk, ball_in_cup-catch, ...)"""
-    total_timesteps: int = 500_000
+    total_timesteps: Annotated[int, Range(1)] = 500_000
     """total environment frames (action repeats included), those of the RL actor and of every population member"""
-    learning_starts: int = -1
+    learning_starts: Annotated[int, Range(-1)] = -1
     """random frames of the RL actor before any update and before the population plays (-1: 1000 agent steps)"""
-    action_repeat: int = 0
+    action_repeat: Annotated[int, Range(0)] = 0
     """environment frames per agent step (0: PlaNet's value for the domain)"""
-    frame_stack: int = 3
+    frame_stack: Annotated[int, Range(1)] = 3
     """rendered frames stacked into one observation"""
-    image_size: int = 84
+    image_size: Annotated[int, Range(16)] = 84
     """height and width of the rendered frames"""
 
     # Networks (Alg. 1 l.1-4) and replay buffer (l.5)
-    actor_hidden: int = 1024
+    actor_hidden: Annotated[int, Range(1)] = 1024
     """width of the two hidden layers of every actor head (RL and population)"""
-    feature_dim: int = 50
+    feature_dim: Annotated[int, Range(1)] = 50
     """size of the Linear-LayerNorm-tanh embedding of the conv features (the critic's and every actor's own)"""
-    num_q: int = 4
+    num_q: Annotated[int, Range(1)] = 4
     """K, the number of critic heads on the shared encoder"""
-    critic_hidden: int = 1024
+    critic_hidden: Annotated[int, Range(1)] = 1024
     """width of the critic heads' hidden layers"""
-    critic_layers: int = 2
+    critic_layers: Annotated[int, Range(1)] = 2
     """number of hidden layers of every critic head"""
     init: Literal["orthogonal", "torch"] = "orthogonal"
     """orthogonal linears, zero biases, delta-orthogonal convs (SAC-AE's; DrQ's code: whole kernels), or torch's"""
-    buffer_size: int = 100_000
+    buffer_size: Annotated[int, Range(1)] = 100_000
     """the replay buffer's capacity in transitions (every frame is stored once)"""
 
     # DrQ (SAC from pixels) updates with the truncated-variance target (l.12-22)
-    batch_size: int = 512
+    batch_size: Annotated[int, Range(1)] = 512
     """batch of the updates made during the RL actor's episode (512 in the paper, 128 in DrQ's config)"""
-    gamma: float = 0.99
+    gamma: Annotated[float, Range(0.0, 1.0)] = 0.99
     """the discount factor"""
-    tau: float = 0.01
+    tau: Annotated[float, Range(0.0, 1.0, least_excluded=True)] = 0.01
     """soft-update rate of the target critic, its encoder included"""
-    policy_lr: float = 1e-3
+    policy_lr: Annotated[float, Range(0.0, least_excluded=True)] = 1e-3
     """learning rate of the actor"""
-    q_lr: float = 1e-3
+    q_lr: Annotated[float, Range(0.0, least_excluded=True)] = 1e-3
     """learning rate of the critics and the encoder"""
-    alpha_lr: float = 1e-3
+    alpha_lr: Annotated[float, Range(0.0, least_excluded=True)] = 1e-3
     """learning rate of the entropy temperature"""
-    alpha_init: float = 0.1
+    alpha_init: Annotated[float, Range(0.0, least_excluded=True)] = 0.1
     """initial entropy temperature"""
     autotune: bool = True
     """tune the entropy temperature towards the target entropy -|A|"""
-    policy_frequency: int = 2
+    policy_frequency: Annotated[int, Range(1)] = 2
     """update the actor, the temperature and the target critic every this many critic updates"""
-    max_grad_norm: float = 0.0
+    max_grad_norm: Annotated[float, Range(0.0)] = 0.0
     """gradient-norm clip of actor and critic (0: none, as DrQ)"""
-    num_augmentations: int = 2
+    num_augmentations: Annotated[int, Range(1)] = 2
     """DrQ's K = M: random shifts of s' averaged in the target, and of s summed in the critic loss"""
-    backup: Literal[tuple(BACKUPS)] = "tv"
-    """Bellman target: tv (truncated variance), mean (NV), nt (NT: penalty always on), min (clipped double-Q), redq"""
+    backup: Annotated[Literal[tuple(BACKUPS)], tyro.conf.arg(help=table_help("Bellman target V(s'), eq. (3)", BACKUPS))] = "tv"
+    """the Bellman target: an entry of BACKUPS, whose docstrings --help lists"""
     spread: Literal["std", "variance"] = "std"
     """the ensemble spread sigma used in the penalty: std (authors' code) or variance (the paper's text)"""
-    penalty_exponent_hi: float = 0.9
+    penalty_exponent_hi: Annotated[float, Range(0.0)] = 0.9
     """the penalty's exponent where sigma > 1 (the x of the paper's alpha-x-y, Fig. 9)"""
-    penalty_exponent_lo: float = 1.0
+    penalty_exponent_lo: Annotated[float, Range(0.0)] = 1.0
     """the penalty's exponent where sigma <= 1 (the y of the paper's alpha-x-y, Fig. 9)"""
-    truncation_threshold: float = 0.28
+    truncation_threshold: Annotated[float, Range(0.0)] = 0.28
     """theta: the penalty is on while the std of a transition's sigma history exceeds it"""
-    sigma_history_len: int = 15
+    sigma_history_len: Annotated[int, Range(2)] = 15
     """L: length of every transition's sigma history"""
-    redq_subset: int = 2
+    redq_subset: Annotated[int, Range(1)] = 2
     """critics drawn at random for the min of `--backup redq`"""
 
     # Population: fitness, selection, distillation mutation (l.23-26) and the updates that pay for it
-    pop_size: int = 5
+    pop_size: Annotated[int, Range(0)] = 5
     """M, the number of population actor heads (0: no EA, plain DrQ with the critic ensemble)"""
-    num_elites: int = 1
+    num_elites: Annotated[int, Range(1)] = 1
     """elites kept unchanged every generation"""
-    tournament_size: int = 3
+    tournament_size: Annotated[int, Range(1)] = 3
     """size of the selection tournaments"""
-    episodes_per_member: int = 1
+    episodes_per_member: Annotated[int, Range(1)] = 1
     """episodes every member plays per generation"""
-    q_fitness_prob: float = 0.8
+    q_fitness_prob: Annotated[float, Range(0.0, 1.0)] = 0.8
     """probability that a generation's fitness adds the mean ensemble Q of the members' (s, a) to their returns"""
-    teacher_elite_prob: float = 0.2
+    teacher_elite_prob: Annotated[float, Range(0.0, 1.0)] = 0.2
     """probability that a student's teacher is the elite instead of the RL actor"""
-    distill_steps: int = 10
+    distill_steps: Annotated[int, Range(0)] = 10
     """Adam steps of distillation per student and generation"""
-    distill_batch_size: int = 64
+    distill_batch_size: Annotated[int, Range(1)] = 64
     """states per distillation step"""
-    distill_lr: float = 1e-4
+    distill_lr: Annotated[float, Range(0.0, least_excluded=True)] = 1e-4
     """learning rate of the students' own distillation optimisers"""
-    mutation: Literal[tuple(MUTATIONS)] = "distill"
-    """distill (paper), distill-authors (authors' code), gaussian (Fig. 7(a) baseline), none (distillation only)"""
-    mutation_scale: float = 0.1
+    mutation: Annotated[Literal[tuple(MUTATIONS)], tyro.conf.arg(help=table_help("the students' change", MUTATIONS))] = (
+        "distill"
+    )
+    """how the students change after distillation: an entry of MUTATIONS, whose docstrings --help lists"""
+    mutation_scale: Annotated[float, Range(0.0)] = 0.1
     """mutation noise relative to |gradient| (distill*) or to |weight| (gaussian)"""
     distill_noise: Literal["independent", "shared"] = "independent"
     """distillation's noise z of teacher and student: independent (authors' code) or one z for both (a copy: no g)"""
@@ -132,11 +135,11 @@ class Args:
     """updates that pay for the population's frames use B = int(batch_size*|D|/capacity) + 32 (primacy-bias remedy)"""
 
     # Evaluation and diagnostics
-    eval_freq: int = 10_000
+    eval_freq: Annotated[int, Range(0)] = 10_000
     """evaluate the RL actor and the elite every this many frames (0: only at the end)"""
-    eval_episodes: int = 10
+    eval_episodes: Annotated[int, Range(1)] = 10
     """deterministic episodes per evaluation, played side by side"""
-    bias_eval_freq: int = 20_000
+    bias_eval_freq: Annotated[int, Range(0)] = 20_000
     """measure the critics' bias against Monte-Carlo returns every this many frames (0: never)"""
 
     # DrQ-parity and compatibility: DrQ's choices where ERL-TD's differ
@@ -147,13 +150,13 @@ class Args:
     # Run setup
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """the name of this experiment (part of the run name under `runs/`)"""
-    seed: int = 1
+    seed: Annotated[int, Range(0, 2**31 - 1)] = 1
     """seed of the experiment (environments, torch, numpy, python)"""
     torch_deterministic: bool = True
     """if toggled, torch uses deterministic algorithms (same seed, same machine: same learning curve)"""
     cuda: bool = True
     """if toggled, cuda is used when available"""
-    threads: int = 1
+    threads: Annotated[int, Range(0)] = 1
     """torch CPU threads (0: torch's default, one per core); one, as the state script, suits runs beside other jobs
     (README, Speed)"""
     fast_render: bool = False
@@ -172,9 +175,9 @@ class Args:
     """the wandb project of --track"""
     wandb_entity: Optional[str] = None
     """the wandb entity (team) of --track"""
-    print_freq: int = 10_000
+    print_freq: Annotated[int, Range(0)] = 10_000
     """print a progress line every this many frames"""
-    checkpoint_freq: int = 100_000
+    checkpoint_freq: Annotated[int, Range(0)] = 100_000
     """write the training state to `runs/<run>/checkpoint.pt` every this many frames (0: never; a signal writes one)"""
     resume: Optional[str] = None
     """continue the run of this checkpoint (a checkpoint.pt or its run folder) in the same folder, with its arguments"""
@@ -689,18 +692,18 @@ def distill(
     rl_actor: Actor,
     buffer: FrameStackReplayBuffer,
     optimizer: PerMemberAdam,
-    steps: int,
-    batch_size: int,
+    args: Args,
     encode,
-    noise_sharing: str = "independent",
 ):
-    """Distillation (paper, "Distillation Mutation"): `steps` Adam steps of every student on 0.5 * mean((a_student -
-    a_teacher)^2) over replay states, then one more batch whose gradient g stays in .grad to steer the mutation.
+    """Distillation (paper, "Distillation Mutation"): --distill-steps Adam steps of every student on 0.5 *
+    mean((a_student - a_teacher)^2) over --distill-batch-size replay states, then one more batch whose gradient g is
+    not applied but left in each weight's .grad, where `mutate` reads it to steer the mutation.
     Independent noise for teacher and student (authors' code) gives a copy of its own teacher a gradient too. All
     students in one batched pass (disjoint weight slices: the summed loss gives each its own gradient). The states
     are the shared encoder's conv features of replayed observations (no augmentation, no next observations), so
     only the heads learn; every step encodes one batch that all students share, since the conv trunk is most of the
     cost and does not change here. Returns the per-student loss of the first and of the last batch."""
+    steps, batch_size, noise_sharing = args.distill_steps, args.distill_batch_size, args.distill_noise
     students_t = torch.as_tensor(students, device=buffer.device)
     elite_mask = torch.as_tensor(teacher_is_elite, device=buffer.device).view(-1, 1, 1)
     n = len(students)
@@ -721,6 +724,8 @@ def distill(
         if step < steps:
             optimizer.step(students_t)
         losses.append(loss.detach())
+    # g, the last batch's gradient, stays in .grad unapplied: mutate's `w.grad` (paper: "the gradient g of the last
+    # distillation is not used to update the weights, but to guide mutation")
     return losses[0], losses[-1]
 
 
@@ -746,14 +751,18 @@ class Mutation(NamedTuple):
     distills: bool  # distillation runs first, and leaves its gradient g in .grad
     log_std_only: bool = False  # the log-std head's weight only (else every weight matrix)
 
+    @property
+    def about(self) -> str:  # --help's line for this entry
+        return self.delta.__doc__ if self.delta else "distillation only, no change after it"
+
 
 # --mutation: how the students (all but the elites) change after distillation; a new operator: a delta, an entry.
 MUTATIONS = {
     "distill": Mutation(distill_delta, distills=True),
     "distill-authors": Mutation(distill_authors_delta, distills=True, log_std_only=True),
     "gaussian": Mutation(gaussian_delta, distills=False),
-    "none": Mutation(None, distills=True),
-}  # distillation only
+    "none": Mutation(None, distills=True),  # distillation only
+}
 
 
 @torch.no_grad()
@@ -766,7 +775,8 @@ def mutate(population: Actor, students, mutation: str, scale: float) -> torch.Te
         return size
     weights = [population.log_std_head.weight] if operator.log_std_only else population.weight_matrices()
     for w in weights:
-        delta = operator.delta(w[students], w.grad[students] if operator.distills else None, scale)
+        g = w.grad[students] if operator.distills else None  # distill's g: its last batch's gradient, left in .grad
+        delta = operator.delta(w[students], g, scale)
         w[students] += delta
         size += delta.pow(2).sum((1, 2))
     return size.sqrt()
@@ -999,10 +1009,8 @@ def run_generation(
             drq.actor,
             buffer,
             distill_optimizer,
-            args.distill_steps,
-            args.distill_batch_size,
+            args,
             drq.encode,
-            args.distill_noise,
         )
     mutation_size = mutate(population, students, args.mutation, args.mutation_scale)
     return Generation(
@@ -1057,12 +1065,12 @@ def main(args: Args) -> dict:
         return evaluate_checkpoint(args)
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     rng = np.random.default_rng(args.seed)  # the EA's and the random phase's draws
+    check_run_fits(args, device)  # a size that cannot fit: one line, before any environment is built
     env = make_env(args, args.seed)
     repeat = env.action_repeat  # frames are counted in environment steps, as in the paper
     obs_shape, act_dim = env.reset()[0].shape, env.action_low.shape[0]
     low, high = env.action_low, env.action_high
     learning_starts = 1000 * repeat if args.learning_starts < 0 else args.learning_starts  # DrQ: 1000 agent steps
-    check_memory(*memory_needed(args, act_dim, env.episode_steps), device)  # a size that cannot fit: one line, here
     pop_envs = [make_env(args, args.seed + 1 + i) for i in range(args.pop_size)]
     eval_envs = [make_env(args, args.seed + 10_000 + j, run.video_dir if j == 0 else None) for j in range(args.eval_episodes)]
 
@@ -1090,12 +1098,14 @@ def main(args: Args) -> dict:
         next_print=args.print_freq or math.inf,
         next_checkpoint=args.checkpoint_freq or math.inf,
     )
-    # logs, schedules, checkpoints, signals (below the ruler); a --resume restores every piece of the training state here
+    # checkpoints, signals and the NaN guard, logs, the evaluation schedules (below the ruler): built, not restored
     machinery = RunMachinery(
         args, run, state, drq, population, distill_optimizer, rng, env, pop_envs, eval_envs, obs_shape, learning_starts
     )
-
-    pay_owed_updates(drq, state, machinery.stop)  # a run resumed after a signal first pays what it still owed
+    if run.ckpt is not None:  # --resume: learner, buffer, population, optimiser, RNGs and loop state come back here
+        machinery.checkpoints.restore(run.ckpt)
+        pay_owed_updates(drq, state, machinery.stop)  # the step (f) a signal interrupted, finished before the next (a)
+    machinery.logs.open()  # provenance, TensorBoard, wandb
     machinery.generation_boundary()  # log, checkpoint when due
     while state.frames < args.total_timesteps and machinery.stop.signum is None:
         # ---- (a)-(d) one generation of the population, once the random phase is over
@@ -1117,7 +1127,7 @@ def main(args: Args) -> dict:
             if state.frames < learning_starts:  # uniform random actions before learning starts
                 action = rng.uniform(low, high, size=(1, act_dim)).astype(np.float32)[0]
             else:
-                action = machinery.finite(rl_policy(obs[None])[0])
+                action = machinery.guard.finite(rl_policy(obs[None])[0])
             next_obs, reward, terminated, truncated, _ = env.step(action)
             buffer.add(obs[None], next_obs[None], action[None], [reward], [terminated], [first], [-1])  # stream -1
             first = False
@@ -1130,7 +1140,7 @@ def main(args: Args) -> dict:
                 drq.update(args.batch_size)
             obs, done = next_obs, terminated or truncated
         if episode_length and done:
-            machinery.log_episode(episode_return, episode_length)
+            machinery.logs.episode(episode_return, episode_length)
 
         # ---- (f) the updates that pay for the population's agent steps, with the dynamic batch size
         state.owed_updates = gen.steps if gen else 0
@@ -1147,31 +1157,40 @@ def main(args: Args) -> dict:
 # ---------------------------------------------------------------- run machinery
 
 
-def flags_in(names: str, least, greatest=math.inf, least_excluded=False) -> dict:
-    """Each of the space-separated flag `names` with its legal range (least, greatest, whether `least` is excluded)."""
-    return dict.fromkeys(names.split(), (least, greatest, least_excluded))
+class Range(NamedTuple):
+    """A numeric flag's legal range, written beside the flag in Args and checked at start; NaN lies in none."""
+
+    least: float
+    greatest: float = math.inf
+    least_excluded: bool = False
 
 
-# Every numeric flag's legal range; NaN lies in none.
-NUMERIC_RANGES = {
-    **flags_in("total_timesteps buffer_size batch_size num_q critic_hidden critic_layers actor_hidden episodes_per_member", 1),
-    **flags_in("distill_batch_size eval_episodes policy_frequency tournament_size redq_subset num_elites", 1),
-    **flags_in("pop_size distill_steps eval_freq bias_eval_freq threads print_freq checkpoint_freq", 0),
-    **flags_in("sigma_history_len", 2),
-    **flags_in("seed", 0, 2**31 - 1),
-    **flags_in("policy_lr q_lr alpha_lr distill_lr alpha_init", 0.0, least_excluded=True),
-    **flags_in("max_grad_norm mutation_scale truncation_threshold penalty_exponent_hi penalty_exponent_lo", 0.0),
-    **flags_in("gamma q_fitness_prob teacher_elite_prob", 0.0, 1.0),
-    **flags_in("tau", 0.0, 1.0, least_excluded=True),
-    **flags_in("frame_stack feature_dim num_augmentations", 1),  # this script's own
-    **flags_in("learning_starts", -1),
-    **flags_in("action_repeat", 0),
-    **flags_in("image_size", 16),
-}
+def table_help(what: str, table: dict) -> str:
+    """--help of a flag whose choices are a table's entries (BACKUPS, MUTATIONS): each name with its entry's own
+    docstring, so a new entry is listed where it is added."""
+    about = lambda entry: " ".join((getattr(entry, "about", None) or entry.__doc__ or "").split())
+    return f"{what}. " + " ".join(f"{name}: {about(entry)}" for name, entry in table.items())
 
 
-def legal_range(name: str) -> str:
-    least, greatest, least_excluded = NUMERIC_RANGES[name]
+def flag_ranges() -> dict:
+    """Every numeric flag's legal range, read from its Range in Args; a numeric flag without one ends the run."""
+    ranges = {}
+    for name, hint in typing.get_type_hints(Args, include_extras=True).items():
+        kind = typing.get_args(hint)[0] if typing.get_origin(hint) is Annotated else hint
+        if kind not in (int, float):  # bool is not numeric here
+            continue
+        given = [meta for meta in getattr(hint, "__metadata__", ()) if isinstance(meta, Range)]
+        if not given:
+            fail(
+                f"--{name.replace('_', '-')} has no legal range: write it beside the flag in Args, e.g. "
+                f"`{name}: Annotated[{kind.__name__}, Range(0)] = ...`"
+            )
+        ranges[name] = given[0]
+    return ranges
+
+
+def legal_range(name: str, allowed: Range) -> str:
+    least, greatest, least_excluded = allowed
     if greatest == math.inf and least_excluded:
         return f"a finite number > {least}"
     if greatest == math.inf:
@@ -1187,10 +1206,11 @@ def validate_args(args: Args) -> None:
             import wandb  # noqa: F401
         except ImportError:
             fail("--track needs wandb: pip install wandb (or drop --track)")
-    for name, (least, greatest, least_excluded) in NUMERIC_RANGES.items():
+    for name, allowed in flag_ranges().items():
+        least, greatest, least_excluded = allowed
         value = getattr(args, name)
         if not (math.isfinite(value) and (value > least if least_excluded else value >= least) and value <= greatest):
-            fail(f"--{name.replace('_', '-')} is {value}; it must be {legal_range(name)}")
+            fail(f"--{name.replace('_', '-')} is {value}; it must be {legal_range(name, allowed)}")
     if args.actor_q == "min" and args.num_q < 2:
         fail("--actor-q min needs an ensemble: use --num-q 2 or more")
     if args.num_q < 2 and args.backup != "mean":
@@ -1235,7 +1255,15 @@ def memory_needed(args: Args, act_dim: int, episode_steps: int) -> tuple:
         "--distill-batch-size, --pop-size, --actor-hidden (one distillation step)": distillation,
         "--tournament-size (one tournament's draws)": 8 * args.tournament_size,
     }
-    in_host = {"--pop-size, --eval-episodes (the environments)": ENV_BYTES * (2 + args.pop_size + args.eval_episodes)}
+    envs = 2 + args.pop_size + args.eval_episodes
+    in_host = {
+        "--pop-size, --eval-episodes (the environments)": ENV_BYTES * envs,
+        "--frame-stack, --image-size (each environment's stacked frames)": envs
+        * 2
+        * args.frame_stack
+        * 3
+        * args.image_size**2,
+    }
     return on_device, in_host
 
 
@@ -1266,6 +1294,14 @@ def check_memory(on_device: dict, in_host: dict, device) -> None:
                 f"this run needs at least {total / 2**30:,.1f} GiB of {where.type} memory and {available / 2**30:,.1f} GiB "
                 f"is available; most of it is {flags}: {largest / 2**30:,.1f} GiB, lower it"
             )
+
+
+def check_run_fits(args: Args, device) -> None:
+    """check_memory before any environment is built, since building one resets it (filling its --frame-stack): the
+    action size and episode length come from the task itself, loaded without a camera."""
+    task = DMCPixels(args.env_id, args.seed, args.action_repeat, args.frame_stack, args.image_size)
+    check_memory(*memory_needed(args, task.action_low.shape[0], task.episode_steps), device)
+    task.close()
 
 
 def fail(message: str) -> None:
@@ -1848,72 +1884,49 @@ def progress_line(frames: int, total: int, last_eval: float, learning_mark, boun
     return f"frames {frames}/{total} | {rate} | last eval {last_eval:.1f} | ETA {eta}"
 
 
-class RunMachinery:
-    """Everything around the algorithm's loop: TensorBoard and wandb, the evaluation, Q-bias and progress schedules,
-    the NaN guard, signals, checkpoints and --resume, and the final summary."""
+def due(state: LoopState, schedule: str, every: int) -> bool:
+    """Whether the frame mark `state.next_<schedule>` is reached; if so, it moves past this frame by `every`s."""
+    mark = getattr(state, f"next_{schedule}")
+    if mark > state.frames:
+        return False
+    while mark <= state.frames:
+        mark += every
+    setattr(state, f"next_{schedule}", mark)
+    return True
 
-    def __init__(
-        self, args, run, state, drq, population, distill_optimizer, rng, env, pop_envs, eval_envs, obs_shape, learning_starts
-    ):
+
+class Checkpoints:
+    """Checkpoint and --resume: the objects that hold the training state (learner, buffer, population, optimiser), the
+    random states (the EA's generator, the Q-bias generator, every env), the loop state, and the run's checkpoint."""
+
+    def __init__(self, args, run, state, drq, population, distill_optimizer, rng, bias_generator, envs, dims):
         self.args, self.run, self.state, self.drq = args, run, state, drq
-        self.buffer, self.device = drq.buffer, drq.buffer.device
         self.population, self.distill_optimizer = population, distill_optimizer
-        self.rng, self.eval_envs = rng, eval_envs
-        self.obs_shape, self.act_dim = obs_shape, env.action_low.shape[0]
-        self.learning_starts, self.repeat, self.episode_steps = learning_starts, env.action_repeat, env.episode_steps
-        if self.learning_starts >= args.total_timesteps:
-            print(
-                f"note: --learning-starts {self.learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
-                f"plays random actions only (one update at most, at its last frame)",
-                flush=True,
-            )
-        nbytes = buffer_bytes(self.buffer)
-        print(
-            f"replay buffer: {nbytes:,} bytes ({nbytes / 2**30:.2f} GiB) for {args.buffer_size} "
-            f"transitions ({self.buffer.frame_capacity} frames); action repeat {self.repeat}",
-            flush=True,
-        )
-        self.bias_generator = torch.Generator(device=self.device).manual_seed(args.seed + 20_000)  # not training's
-        bias_tail = math.ceil(math.log(0.01) / math.log(args.gamma)) if 0 < args.gamma < 1 else 0  # gamma^tail = 1%
-        self.bias_env = make_env(args, args.seed + 20_000, extra_agent_steps=bias_tail) if args.bias_eval_freq else None
-        self.all_envs = [env, *pop_envs, *eval_envs] + ([self.bias_env] if self.bias_env else [])
-        resumed = run.ckpt is not None
-        if resumed:  # --resume: every piece of the training state as it was at the checkpoint
-            self.restore(run.ckpt)
-            run.ckpt = None  # restored: the loaded copy (its replay buffer, gigabytes on pixels) is freed now
-            print(f"resumed {run.name} at frame {state.frames}", flush=True)
-        os.makedirs(run.dir, exist_ok=True)
-        record_provenance(run.dir, self.device, state.frames if resumed else None)
-        self.tracking = start_tracking(args, run.name, run.dir)
-        # a resume drops what the stopped process logged after its checkpoint (steps past its frame), no more
-        self.writer = SummaryWriter(run.dir, purge_step=state.frames + 1 if resumed else None)
-        if not resumed:
-            self.writer.add_text(
-                "hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items())
-            )
-        self.start = (state.frames, time.time())  # frames/s of this process's frames (a resumed run's too)
-        self.learning_phase_start = None  # (frames, seconds) at the first frame of the learning phase: learning_sps
-        self.learning_mark, self.boundary_mark = None, None  # generation boundaries of the learning phase: progress
-        self.stop = StopRequest()
+        self.rng, self.bias_generator, self.envs = rng, bias_generator, envs
+        self.obs_shape, self.act_dim = dims
 
     def models(self) -> dict:
         return model_state(self.drq, self.population, self.state.elite, self.obs_shape, self.act_dim, self.args)
 
-    def restore(self, ckpt: dict) -> None:
-        for name, obj in self.saved_objects().items():
-            set_training_state(obj, ckpt["training_state"][name])
-        set_random_states(ckpt["random_states"], self.rng, self.bias_generator, self.all_envs)
-        for name, value in ckpt["loop"].items():
-            setattr(self.state, name, value)
-
     def saved_objects(self) -> dict:
         """What holds the training state, found in each by training_state: learner, buffer, population, optimiser."""
         objects = dict(
-            learner=self.drq, buffer=self.buffer, population=self.population, distill_optimizer=self.distill_optimizer
+            learner=self.drq, buffer=self.drq.buffer, population=self.population, distill_optimizer=self.distill_optimizer
         )
         return {name: obj for name, obj in objects.items() if obj is not None}
 
+    def restore(self, ckpt: dict) -> None:
+        """--resume: every piece of the training state as it was at the checkpoint, over what main built."""
+        for name, obj in self.saved_objects().items():
+            set_training_state(obj, ckpt["training_state"][name])
+        set_random_states(ckpt["random_states"], self.rng, self.bias_generator, self.envs)
+        for name, value in ckpt["loop"].items():
+            setattr(self.state, name, value)
+        self.run.ckpt = None  # restored: the loaded copy (its replay buffer, gigabytes on pixels) is freed now
+        print(f"resumed {self.run.name} at frame {self.state.frames}", flush=True)
+
     def save(self) -> None:
+        self.state.checkpoint_frame = self.state.frames
         objects = self.saved_objects()
         owned = owned_by_saved(objects.values())
         write_checkpoint(
@@ -1922,14 +1935,22 @@ class RunMachinery:
                 **self.models(),
                 "loop": asdict(self.state),
                 "training_state": {name: training_state(obj, owned, name) for name, obj in objects.items()},
-                "random_states": random_states(self.rng, self.bias_generator, self.all_envs),
+                "random_states": random_states(self.rng, self.bias_generator, self.envs),
             },
         )
         size = os.path.getsize(self.run.checkpoint_path)
         print(f"checkpoint at frame {self.state.frames}: {self.run.checkpoint_path} ({size:,} bytes)", flush=True)
 
-    def guard(self, scalars: dict) -> None:
-        """The NaN guard: a non-finite loss or temperature ends the run in one line; the last checkpoint stays good."""
+
+class Guard:
+    """Signals and the NaN guard: SIGINT/SIGTERM ask the loop to stop at its next boundary; a non-finite loss,
+    temperature or action ends the run in one line that names the last good checkpoint."""
+
+    def __init__(self, run, state, drq: EnsembleDrQ):
+        self.run, self.state, self.drq = run, state, drq
+        self.stop = StopRequest()
+
+    def check(self, scalars: dict) -> None:
         for name in GUARDED_LOSSES:
             if name in scalars and not math.isfinite(scalars[name]):
                 kept = "no checkpoint was written yet"
@@ -1943,65 +1964,94 @@ class RunMachinery:
     def finite(self, action: np.ndarray) -> np.ndarray:
         """Diverged weights: name the loss before the physics breaks on a non-finite action."""
         if not np.isfinite(action).all():
-            self.guard(take_update_stats(self.drq))
+            self.check(take_update_stats(self.drq))
         return action
 
-    def log_generation(self, gen: Generation) -> None:
-        self.guard(log_generation(self.writer, gen, self.state.generation, self.state.frames))
 
-    def log_episode(self, episode_return: float, episode_length: int) -> None:
+class Logs:
+    """Progress and logging: provenance, TensorBoard and wandb, frames/s, and the marks of the progress line."""
+
+    def __init__(self, args, run, state, device, learning_starts: int, resumed: bool):
+        self.args, self.run, self.state, self.device, self.resumed = args, run, state, device, resumed
+        self.learning_starts = learning_starts
+        if learning_starts >= args.total_timesteps:
+            print(
+                f"note: --learning-starts {learning_starts} >= --total-timesteps {args.total_timesteps}: this run "
+                f"plays random actions only (one update at most, at its last frame)",
+                flush=True,
+            )
+        self.learning_phase_start = None  # (frames, seconds) at the first frame of the learning phase: learning_sps
+        self.learning_mark, self.boundary_mark = None, None  # generation boundaries of the learning phase: progress
+        self.writer, self.tracking = None, None
+
+    def open(self) -> None:
+        """The run folder's provenance, wandb and TensorBoard; a resume purges what its stopped process logged after
+        the checkpoint (steps past its frame), no more."""
+        args, run, state, resumed = self.args, self.run, self.state, self.resumed
+        os.makedirs(run.dir, exist_ok=True)
+        record_provenance(run.dir, self.device, state.frames if resumed else None)
+        self.tracking = start_tracking(args, run.name, run.dir)
+        self.writer = SummaryWriter(run.dir, purge_step=state.frames + 1 if resumed else None)
+        if not resumed:
+            self.writer.add_text(
+                "hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items())
+            )
+        self.start = (state.frames, time.time())  # frames/s of this process's frames (a resumed run's too)
+
+    def episode(self, episode_return: float, episode_length: int) -> None:
         self.writer.add_scalar("charts/episodic_return", episode_return, self.state.frames)
         self.writer.add_scalar("charts/episodic_length", episode_length, self.state.frames)
 
-    def generation_boundary(self) -> None:
-        """Between generations, no episode half played: log the updates, checkpoint when due and at the end (so that
-        a larger --total-timesteps can extend the run)."""
-        args, state, drq, writer = self.args, self.state, self.drq, self.writer
-        if drq.stats:
-            stats = take_update_stats(drq)
-            for key, value in stats.items():
-                writer.add_scalar(key, value, state.frames)
-            if self.population is not None:  # the batch of the updates that paid for the population's frames
-                writer.add_scalar("charts/dynamic_batch_size", state.owed_batch, state.frames)
-            self.guard(stats)
+    def boundary(self, stats: Optional[dict], dynamic_batch: Optional[int]) -> None:
+        """A generation boundary: the updates' statistics, the dynamic batch, frames/s and the progress marks."""
+        state, writer = self.state, self.writer
+        for key, value in (stats or {}).items():
+            writer.add_scalar(key, value, state.frames)
+        if stats and dynamic_batch is not None:  # the batch of the updates that paid for the population's frames
+            writer.add_scalar("charts/dynamic_batch_size", dynamic_batch, state.frames)
         if state.frames > self.start[0]:
             writer.add_scalar("charts/SPS", int((state.frames - self.start[0]) / (time.time() - self.start[1])), state.frames)
         self.boundary_mark = (state.frames, time.time())
         if self.learning_mark is None and state.frames >= self.learning_starts:
             self.learning_mark = self.boundary_mark
-        at_end = state.frames >= args.total_timesteps and args.checkpoint_freq > 0
-        if self.due("checkpoint", args.checkpoint_freq) or at_end:
-            state.checkpoint_frame = state.frames
-            self.save()
 
-    def exit_on_signal(self) -> None:
-        """SIGINT/SIGTERM, seen at a generation boundary: checkpoint, say how to resume, exit with 128 + signal."""
-        self.state.checkpoint_frame = self.state.frames
-        self.save()
-        resume = f"python {os.path.relpath(__file__)} --resume {self.run.dir}"
-        print(f"interrupted at frame {self.state.frames}; resume with: {resume}", file=sys.stderr, flush=True)
+    def mark_learning_phase(self) -> None:
+        if self.learning_phase_start is None and self.state.frames >= self.learning_starts:
+            self.learning_phase_start = (self.state.frames, time.time())
+
+    def progress(self) -> None:
+        if due(self.state, "print", self.args.print_freq):
+            marks = (self.learning_mark, self.boundary_mark)
+            print(progress_line(self.state.frames, self.args.total_timesteps, self.state.last_eval, *marks), flush=True)
+
+    def learning_sps(self) -> Optional[float]:
+        start = self.learning_phase_start
+        if start is None or self.state.frames <= start[0]:
+            return None
+        return (self.state.frames - start[0]) / (time.time() - start[1])
+
+    def close(self, video_dir: Optional[str]) -> None:
         self.writer.close()
-        finish_tracking(self.tracking, None)
-        self.stop.restore()
-        sys.exit(128 + self.stop.signum)
+        finish_tracking(self.tracking, video_dir)
 
-    def due(self, schedule: str, every: int) -> bool:
-        """Whether the frame mark `state.next_<schedule>` is reached; if so, it moves past this frame by `every`s."""
-        mark = getattr(self.state, f"next_{schedule}")
-        if mark > self.state.frames:
-            return False
-        while mark <= self.state.frames:
-            mark += every
-        setattr(self.state, f"next_{schedule}", mark)
-        return True
 
-    def evaluate_and_report(self, final: bool = False) -> None:
-        """Evaluation, Q bias and the progress line, whichever is due at this frame (all of them at the end)."""
-        args, state, writer, drq, population = self.args, self.state, self.writer, self.drq, self.population
-        if self.learning_phase_start is None and state.frames >= self.learning_starts:
-            self.learning_phase_start = (state.frames, time.time())
+class Evaluations:
+    """The evaluation and Q-bias schedules: the RL actor and the elite on their own envs, the critics' bias against
+    Monte-Carlo returns on an env and generator of their own (not training's)."""
+
+    def __init__(self, args, state, drq, population, eval_envs, learning_starts: int, env):
+        self.args, self.state, self.drq, self.population, self.eval_envs = args, state, drq, population, eval_envs
+        self.learning_starts, self.device = learning_starts, drq.buffer.device
+        self.repeat, self.episode_steps = env.action_repeat, env.episode_steps
+        self.bias_generator = torch.Generator(device=self.device).manual_seed(args.seed + 20_000)
+        bias_tail = math.ceil(math.log(0.01) / math.log(args.gamma)) if 0 < args.gamma < 1 else 0  # gamma^tail = 1%
+        self.bias_env = make_env(args, args.seed + 20_000, extra_agent_steps=bias_tail) if args.bias_eval_freq else None
+
+    def run_due(self, writer: SummaryWriter, final: bool = False) -> None:
+        """Evaluation and Q bias, whichever is due at this frame (the evaluation at the end, if not yet made)."""
+        args, state, drq, population = self.args, self.state, self.drq, self.population
         final_unrecorded = final and (not state.eval_history or state.eval_history[-1]["frames"] != state.frames)
-        if self.due("eval", args.eval_freq) or final_unrecorded:
+        if due(state, "eval", args.eval_freq) or final_unrecorded:
             record = {"frames": state.frames, "rl_return": evaluate(drq.actor, drq.encode, self.eval_envs, self.device)}
             if state.elite is not None:
                 record["elite_return"] = evaluate(population, drq.encode, self.eval_envs, self.device, members=[state.elite])
@@ -2011,7 +2061,7 @@ class RunMachinery:
             writer.add_scalar("eval/rl_return", record["rl_return"], state.frames)
             writer.add_scalar("eval/return", record["return"], state.frames)  # the max, as ERL-Re2 reports
             state.eval_history.append(record)
-        if self.buffer.size >= self.learning_starts // self.repeat and self.due("bias", args.bias_eval_freq):
+        if drq.buffer.size >= self.learning_starts // self.repeat and due(state, "bias", args.bias_eval_freq):
             bias = q_bias(
                 drq.actor,
                 drq.critic,
@@ -2025,17 +2075,71 @@ class RunMachinery:
             if bias is not None:
                 writer.add_scalar("q/bias", bias[0], state.frames)
                 writer.add_scalar("q/normalized_bias", bias[1], state.frames)
-        if self.due("print", args.print_freq):
-            line = progress_line(state.frames, args.total_timesteps, state.last_eval, self.learning_mark, self.boundary_mark)
-            print(line, flush=True)
+
+
+class RunMachinery:
+    """Everything around the algorithm's loop, in four parts that each own their state: `checkpoints` (checkpoint
+    and --resume), `guard` (signals and the NaN guard), `logs` (progress and logging), `evaluations` (the evaluation
+    and Q-bias schedules); here, what main calls at each point of the loop, and the final summary."""
+
+    def __init__(
+        self, args, run, state, drq, population, distill_optimizer, rng, env, pop_envs, eval_envs, obs_shape, learning_starts
+    ):
+        self.args, self.run, self.state, self.drq, self.population = args, run, state, drq, population
+        self.repeat = env.action_repeat
+        nbytes = buffer_bytes(drq.buffer)
+        print(
+            f"replay buffer: {nbytes:,} bytes ({nbytes / 2**30:.2f} GiB) for {args.buffer_size} "
+            f"transitions ({drq.buffer.frame_capacity} frames); action repeat {self.repeat}",
+            flush=True,
+        )
+        self.evaluations = Evaluations(args, state, drq, population, eval_envs, learning_starts, env)
+        bias_env = self.evaluations.bias_env
+        self.all_envs = [env, *pop_envs, *eval_envs] + ([bias_env] if bias_env else [])
+        dims = obs_shape, env.action_low.shape[0]
+        bias_generator = self.evaluations.bias_generator
+        self.checkpoints = Checkpoints(
+            args, run, state, drq, population, distill_optimizer, rng, bias_generator, self.all_envs, dims
+        )
+        self.guard = Guard(run, state, drq)
+        self.stop = self.guard.stop
+        self.logs = Logs(args, run, state, drq.buffer.device, learning_starts, resumed=run.ckpt is not None)
+
+    def log_generation(self, gen: Generation) -> None:
+        self.guard.check(log_generation(self.logs.writer, gen, self.state.generation, self.state.frames))
+
+    def evaluate_and_report(self, final: bool = False) -> None:
+        """Evaluation, Q bias and the progress line, whichever is due at this frame (all of them at the end)."""
+        self.logs.mark_learning_phase()
+        self.evaluations.run_due(self.logs.writer, final)
+        self.logs.progress()
+
+    def generation_boundary(self) -> None:
+        """Between generations, no episode half played: log the updates, checkpoint when due and at the end (so that
+        a larger --total-timesteps can extend the run)."""
+        args, state = self.args, self.state
+        stats = take_update_stats(self.drq) if self.drq.stats else None
+        self.logs.boundary(stats, state.owed_batch if self.population is not None else None)
+        if stats:
+            self.guard.check(stats)
+        at_end = state.frames >= args.total_timesteps and args.checkpoint_freq > 0
+        if due(state, "checkpoint", args.checkpoint_freq) or at_end:
+            self.checkpoints.save()
+
+    def exit_on_signal(self) -> None:
+        """SIGINT/SIGTERM, seen at a generation boundary: checkpoint, say how to resume, exit with 128 + signal."""
+        self.checkpoints.save()
+        resume = f"python {os.path.relpath(__file__)} --resume {self.run.dir}"
+        print(f"interrupted at frame {self.state.frames}; resume with: {resume}", file=sys.stderr, flush=True)
+        self.logs.close(None)
+        self.stop.restore()
+        sys.exit(128 + self.stop.signum)
 
     def finish(self) -> dict:
         """The final evaluation, the model (--save-model) and the summary line; closes everything."""
         state, args = self.state, self.args
         self.stop.restore()
-        learning_sps = None
-        if self.learning_phase_start is not None and state.frames > self.learning_phase_start[0]:
-            learning_sps = (state.frames - self.learning_phase_start[0]) / (time.time() - self.learning_phase_start[1])
+        learning_sps = self.logs.learning_sps()
         self.evaluate_and_report(final=True)
         summary = {
             "frames": state.frames,
@@ -2051,14 +2155,13 @@ class RunMachinery:
         }
         if args.save_model:
             path = os.path.join(self.run.dir, "erltd.pt")
-            write_checkpoint(path, self.models())
+            write_checkpoint(path, self.checkpoints.models())
             summary["model_path"] = path
             print(f"model saved to {path}")
         print("summary " + json.dumps(strict_json(summary), allow_nan=False), flush=True)
         for e in self.all_envs:
             e.close()
-        self.writer.close()
-        finish_tracking(self.tracking, self.run.video_dir)
+        self.logs.close(self.run.video_dir)
         return summary
 
 

@@ -314,8 +314,7 @@ def test_distillation_encodes_one_batch_per_step_for_all_students_and_no_next_ob
         rl_actor,
         buffer,
         pixels.PerMemberAdam(population.parameters(), 1e-3),
-        3,
-        16,
+        pixels.Args(distill_steps=3, distill_batch_size=16),
         encode,
     )
     assert encoded == [16] * 4  # steps + 1 batches of 16 observations, shared by the 4 students

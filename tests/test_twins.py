@@ -54,11 +54,12 @@ INTENDED = {
     "model_state": "pixels: the observation's shape (frames x stack) where the state script saves its length",
     "main": "pixels: action repeat, the learning start in agent steps, the frame ring's writers",
     "FILLED_ROWS": "what is saved: the frame ring's filled frames beside the transitions",
-    "RunMachinery.__init__": "pixels: action repeat, buffer bytes, the Q-bias env's longer episodes",
-    "RunMachinery.evaluate_and_report": ENCODED,
+    "RunMachinery.__init__": "pixels: action repeat, buffer bytes, the learning start in agent steps",
     "RunMachinery.finish": "pixels: the summary names the action repeat and the buffer's bytes",
-    "RunMachinery.models": "pixels: the observation's shape (frames x stack) where the state script saves its length",
-    "NUMERIC_RANGES": "each script's own flags' ranges (test_the_twins_share_their_numeric_ranges compares the shared)",
+    "Checkpoints.__init__": "pixels: the observation's shape (frames x stack) where the state script saves its length",
+    "Checkpoints.models": "pixels: the observation's shape (frames x stack) where the state script saves its length",
+    "Evaluations.__init__": "pixels: action repeat, the Q-bias env's longer episodes",
+    "Evaluations.run_due": ENCODED,
     "ENV_BYTES": MEMORY,
     "memory_needed": MEMORY,
     "Generation.frames": "state: a generation's frames; pixels counts agent steps (frames = steps x action repeat)",
@@ -70,6 +71,7 @@ PIXELS = "pixels: DMC from pixels (action repeat, frames, encoder, augmentation,
 INTENDED_FLAGS = {
     "Args.compile": "state: torch.compile of the update (benchmark/compile_cost.py); pixels: not measured yet",
     "Args.actor_q": "pixels: auto, DrQ's min where the backup is min",
+    "Args.learning_starts": "pixels: -1 is auto (DrQ's 1,000 agent steps), so its Range starts at -1",
     **{f"Args.{name}": SAC_PARITY for name in ("actor_log_std", "critic_activation", "critic_norm", "next_action_actor")},
     **{f"Args.{name}": SAC_PARITY for name in ("noise_per", "policy_delay_compensation", "tanh_correction")},
     **{f"Args.{name}": SAC_PARITY for name in ("target_frequency", "episode_actor_steps")},
@@ -77,6 +79,7 @@ INTENDED_FLAGS = {
     **{f"Args.{name}": PIXELS for name in ("init", "num_augmentations")},
 }
 SHARED_CLASSES = ("Args", "LoopState", "Generation", "Run", "Mutation", "EnsembleSAC", "ReplayBuffer", "RunMachinery")
+SHARED_CLASSES += ("Checkpoints", "Guard", "Logs", "Evaluations", "Range")
 
 
 class Normalised(ast.NodeTransformer):
