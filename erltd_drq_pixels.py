@@ -159,6 +159,9 @@ class Args:  # a number's legal range is its Range, checked at start; a table's 
     threads: Annotated[int, Range(0)] = 1
     """torch CPU threads (0: torch's default, one per core); one, as the state script, suits runs beside other jobs
     (README, Speed)"""
+    encoder_chunk: Annotated[int, Range(0)] = 128
+    """the conv encoder runs over pieces of this many samples (0, or on CUDA: the whole batch), concatenated: the same
+    update up to the order of float sums, and at batch 128 and more faster on a CPU, whose cache holds a piece"""
     fast_render: bool = False
     """shadows, reflections and MSAA off and one reused camera (much faster on CPU; pixels differ slightly)"""
     capture_video: bool = False
@@ -510,6 +513,8 @@ class EnsembleDrQ:
         self.critic = new_critic(obs_shape, act_dim, args).to(device)
         self.critic_target = new_critic(obs_shape, act_dim, args).to(device)
         self.critic_target.load_state_dict(self.critic.state_dict())
+        for encoder in (self.critic.encoder, self.critic_target.encoder):  # --encoder-chunk, a wrapper (below the ruler)
+            encoder.forward = in_chunks(encoder.forward, args.encoder_chunk if device.type == "cpu" else 0)
         self.actor = new_actor(1, self.critic.encoder.out_dim, act_dim, action_low, action_high, args).to(device)
         if args.init == "orthogonal":
             for module in (self.critic, self.actor):
@@ -1294,6 +1299,15 @@ def check_memory(on_device: dict, in_host: dict, device) -> None:
                 f"this run needs at least {total / 2**30:,.1f} GiB of {where.type} memory and {available / 2**30:,.1f} GiB "
                 f"is available; most of it is {flags}: {largest / 2**30:,.1f} GiB, lower it"
             )
+
+
+def in_chunks(forward, size: int):
+    """--encoder-chunk: `forward` over pieces of `size` samples, concatenated. Each sample's values are its own; the
+    weight gradients sum the pieces' (another order of float sums). A piece's activations stay in the CPU's cache,
+    where the whole batch's (128 x 32 x 41 x 41 floats and more) do not."""
+    if not size:
+        return forward
+    return lambda obs: forward(obs) if len(obs) <= size else torch.cat([forward(piece) for piece in obs.split(size)])
 
 
 def check_run_fits(args: Args, device) -> None:

@@ -954,3 +954,22 @@ def test_walk_table_regenerates_from_the_committed_walk_jsons():
     committed = open(os.path.join(grid, "walk.md")).read()
     regenerated = walk.table(grid)
     assert regenerated.count("| seed") >= 5 and committed.endswith(regenerated)
+
+
+def test_the_pixel_profile_accounts_for_every_second_of_an_update_in_its_phases(tmp_path):
+    """benchmark/profile_pixels.py: the phases' exclusive times add up to the update's wall time, the encoder's
+    passes are each their own phase, and the script's own augmentation is put back."""
+    import profile_pixels
+
+    shift = profile_pixels.pixels.random_shift
+    out = tmp_path / "profile.json"
+    profile_pixels.main(
+        ["--batch-sizes", "16", "--updates", "2", "--warmup", "1", "--extra", "--encoder-chunk 8", "--out", str(out)]
+    )
+    result = json.load(open(out))["results"]["16"]
+    phases = result["ms"]
+    assert sum(phases.values()) == pytest.approx(result["ms_per_update"], rel=0.05)
+    for phase in ("online encoder, forward", "online encoder, forward (no grad)", "target encoder", "augmentation"):
+        assert phases[phase] > 0, phase
+    assert phases["online encoder, backward (convolutions)"] > 0
+    assert profile_pixels.pixels.random_shift is shift

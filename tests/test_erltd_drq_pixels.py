@@ -193,6 +193,32 @@ def tiny_learner(**overrides):
     return pixels.EnsembleDrQ((3, 16, 16), 2, -np.ones(2), np.ones(2), args, buffer, torch.device("cpu"))
 
 
+@pytest.mark.parametrize("mode", [dict(pop_size=0, num_q=2, backup="min"), dict(num_q=4)], ids=["drq", "erltd"])
+def test_an_update_in_encoder_pieces_is_the_whole_batch_update_up_to_the_order_of_float_sums(mode):
+    """--encoder-chunk: one update's losses and every gradient (encoder, critic heads, actor, temperature) against
+    the update of the batch in one piece, relative error at most 1e-5, from the same random draws."""
+    updates = {}
+    for chunk in (0, 8):
+        torch.manual_seed(0)
+        drq = tiny_learner(encoder_chunk=chunk, **mode)
+        rows = np.random.default_rng(0)
+        frames = lambda: rows.integers(0, 256, (10, 3, 16, 16), dtype=np.uint8)
+        drq.buffer.add(
+            frames(), frames(), rows.uniform(-1, 1, (10, 2)), np.ones(10), np.zeros(10), [True] * 10, list(range(10))
+        )
+        pieces = []
+        drq.critic.encoder.convs.register_forward_pre_hook(lambda module, inputs: pieces.append(len(inputs[0])))
+        torch.manual_seed(1)
+        drq.update(32)  # the critic step, then (update 0 of --policy-frequency 2) the actor and temperature step
+        assert set(pieces) == ({8} if chunk else {32})
+        grads = {name: p.grad for name, p in [*drq.critic.named_parameters(), *drq.actor.named_parameters()]}
+        updates[chunk] = {**{k: v[0] for k, v in drq.stats.items()}, **grads, "log_alpha": drq.log_alpha.grad}
+    whole, pieces = updates[0], updates[8]
+    assert set(whole) == set(pieces) and len(whole) > 20
+    for name, value in whole.items():
+        assert (pieces[name] - value).norm() <= 1e-5 * value.norm(), name
+
+
 def test_the_pixel_temperature_steps_on_its_own_loss_and_the_actor_on_its_own():
     """Alg. 1 l.21 with DrQ's actor: one backward pass, each parameter gets exactly its own loss's gradient."""
     torch.manual_seed(0)
