@@ -75,7 +75,10 @@ INTENDED_FLAGS = {
     **{f"Args.{name}": SAC_PARITY for name in ("actor_log_std", "critic_activation", "critic_norm", "next_action_actor")},
     **{f"Args.{name}": SAC_PARITY for name in ("noise_per", "policy_delay_compensation", "tanh_correction")},
     **{f"Args.{name}": SAC_PARITY for name in ("target_frequency", "episode_actor_steps")},
-    **{f"Args.{name}": PIXELS for name in ("action_repeat", "fast_render", "feature_dim", "frame_stack", "image_size")},
+    **{
+        f"Args.{name}": PIXELS
+        for name in ("action_repeat", "encoder_chunk", "fast_render", "feature_dim", "frame_stack", "image_size")
+    },
     **{f"Args.{name}": PIXELS for name in ("init", "num_augmentations")},
 }
 SHARED_CLASSES = ("Args", "LoopState", "Generation", "Run", "Mutation", "EnsembleSAC", "ReplayBuffer", "RunMachinery")
