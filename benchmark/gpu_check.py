@@ -246,13 +246,14 @@ def state_learner(device):
 
 
 def pixel_learner(device):
-    """ERL-TD(DrQ)'s learner (K = 2 heads on the conv trunk, 84 x 84 x 9 frames) with 300 fixed transitions."""
+    """ERL-TD(DrQ)'s learner (K = 2 heads on the conv trunk, 84 x 84 x 9 frames) with 300 fixed transitions, at batch
+    64 with --encoder-chunk 32: the CPU runs the encoder in two pieces, CUDA the whole batch (the chunk is 0 there)."""
     import numpy as np
     import torch
 
     import erltd_drq_pixels as pixels
 
-    args = pixels.Args(num_q=2, critic_hidden=64, critic_layers=2, actor_hidden=64, batch_size=32, cuda=False)
+    args = pixels.Args(num_q=2, critic_hidden=64, critic_layers=2, actor_hidden=64, batch_size=64, encoder_chunk=32, cuda=False)
     data = np.random.default_rng(0)
     stack, act_dim = 3, 1
     build = lambda dev: pixels.EnsembleDrQ(
@@ -288,9 +289,12 @@ def compare_update(part: str, device: str) -> dict:
     torch.backends.cuda.matmul.allow_tf32 = False
     torch.backends.cudnn.allow_tf32 = False
     make = state_learner if part == "state" else pixel_learner
-    results = []
-    for dev in ("cpu", device):
+    results, pieces = [], {}
+    for where, dev in (("cpu", "cpu"), ("device", device)):
         learner, modules = make(dev)
+        if part == "pixels":  # the batch sizes the conv trunk sees: pieces of --encoder-chunk on CPU, whole on CUDA
+            seen = pieces.setdefault(where, set())
+            learner.critic.encoder.convs.register_forward_pre_hook(lambda module, inputs, seen=seen: seen.add(len(inputs[0])))
         with RandomOnCPU():
             torch.manual_seed(1)
             for _ in range(2):
@@ -316,6 +320,7 @@ def compare_update(part: str, device: str) -> dict:
         "worst_over_tolerance": max(worst_stat, worst_weight),
         "tolerance": TOLERANCE,
         "passed": bool(max(worst_stat, worst_weight) <= 1.0 and np.isfinite(worst_weight)),
+        **({"encoder_batches": {where: sorted(sizes) for where, sizes in pieces.items()}} if pieces else {}),
     }
 
 
@@ -470,7 +475,8 @@ def markdown(report: dict) -> str:
         c = report["correctness_pixels"]
         lines += [
             f"correctness (pixels), CPU against {c['devices'][1]}: {'passed' if c['passed'] else 'FAILED'} "
-            f"(largest weight difference {c['max_weight_abs_diff']:.2e})",
+            f"(largest weight difference {c['max_weight_abs_diff']:.2e}; the encoder's batches: "
+            f"{c['encoder_batches']['cpu']} on CPU, {c['encoder_batches']['device']} on {c['devices'][1]})",
             "",
         ]
     if "missing_wheels" in report:

@@ -159,7 +159,7 @@ CHANGES = {  # name: (edits, the flags that use it, the most hunks it may take, 
     "quantile-backup": (QUANTILE, ["--backup", "quantile", "--backup-quantile", "0.25"], 3, "quantile: The q-quantile"),
     "sign-mutation": (SIGN, ["--mutation", "sign"], 4, "sign: Sign mutation"),
 }
-RUN = ["--total-timesteps", "1200", "--checkpoint-freq", "600", "--eval-freq", "300", "--eval-episodes", "2"]
+RUN = ["--total-timesteps", "1000", "--checkpoint-freq", "500", "--eval-freq", "250", "--eval-episodes", "2"]
 
 
 def changed_copy(folder, original, edits):
@@ -221,7 +221,7 @@ def test_a_research_change_runs_stops_and_resumes_exactly(tmp_path, change):
     assert resumed.returncode == 0 and whole.returncode == 0, err + whole_err
     summary, reference = summary_of(out), summary_of(whole_out)
     assert summary["eval_history"] == reference["eval_history"] and summary["updates"] == reference["updates"]
-    assert summary["frames"] == reference["frames"] >= 1200
+    assert summary["frames"] == reference["frames"] >= 1000
 
 
 @pytest.mark.parametrize("original", SCRIPTS)

@@ -20,6 +20,8 @@ def test_the_dry_run_lists_every_wheel_parses_every_command_and_agrees_with_itse
     assert report["commands_parsed"] == 4 + len(gpu_check.speed_rows()) + len(gpu_check.pixel_rows())
     for key in ("correctness", "correctness_pixels"):
         assert report[key]["passed"] and report[key]["max_weight_abs_diff"] == 0.0
+    # the pixel learner's batch of 64 reaches the conv trunk as pieces of --encoder-chunk 32 on a CPU (issue 53)
+    assert report["correctness_pixels"]["encoder_batches"] == {"cpu": [32], "device": [32]}
     assert "passed" in open(tmp_path / "gpu_check_dry-run.md").read()
 
 
