@@ -1600,27 +1600,16 @@ class Checkpoints:
     """Checkpoint and --resume: the objects that hold the training state (learner, buffer, population, optimiser), the
     random states (the EA's generator, the Q-bias generator, every env), the loop state, and the run's checkpoint."""
 
-    def __init__(self, args, run, state, sac, population, distill_optimizer, rng, bias_generator, envs, dims):
-        self.args, self.run, self.state, self.sac = args, run, state, sac
-        self.population, self.distill_optimizer = population, distill_optimizer
-        self.rng, self.bias_generator, self.envs = rng, bias_generator, envs
-        self.obs_dim, self.act_dim = dims
-
-    def models(self) -> dict:
-        return model_state(self.sac, self.population, self.state.elite, self.obs_dim, self.act_dim, self.args)
-
-    def saved_objects(self) -> dict:
-        """What holds the training state, found in each by training_state: learner, buffer, population, optimiser."""
-        objects = dict(
-            learner=self.sac, buffer=self.sac.buffer, population=self.population, distill_optimizer=self.distill_optimizer
-        )
-        return {name: obj for name, obj in objects.items() if obj is not None}
+    def __init__(self, run, state, objects: dict, random_sources: tuple, models):
+        self.run, self.state, self.models = run, state, models  # models(): what --save-model writes (model_state)
+        self.objects = {name: obj for name, obj in objects.items() if obj is not None}  # found in by training_state
+        self.random_sources = random_sources  # the EA's generator, the Q-bias generator, every env: random_states
 
     def restore(self, ckpt: dict) -> None:
         """--resume: every piece of the training state as it was at the checkpoint, over what main built."""
-        for name, obj in self.saved_objects().items():
+        for name, obj in self.objects.items():
             set_training_state(obj, ckpt["training_state"][name])
-        set_random_states(ckpt["random_states"], self.rng, self.bias_generator, self.envs)
+        set_random_states(ckpt["random_states"], *self.random_sources)
         for name, value in ckpt["loop"].items():
             setattr(self.state, name, value)
         self.run.ckpt = None  # restored: the loaded copy (its replay buffer, gigabytes on pixels) is freed now
@@ -1628,15 +1617,14 @@ class Checkpoints:
 
     def save(self) -> None:
         self.state.checkpoint_frame = self.state.frames
-        objects = self.saved_objects()
-        owned = owned_by_saved(objects.values())
+        owned = owned_by_saved(self.objects.values())
         write_checkpoint(
             self.run.checkpoint_path,
             {
                 **self.models(),
                 "loop": asdict(self.state),
-                "training_state": {name: training_state(obj, owned, name) for name, obj in objects.items()},
-                "random_states": random_states(self.rng, self.bias_generator, self.envs),
+                "training_state": {name: training_state(obj, owned, name) for name, obj in self.objects.items()},
+                "random_states": random_states(*self.random_sources),
             },
         )
         size = os.path.getsize(self.run.checkpoint_path)
@@ -1778,10 +1766,10 @@ class RunMachinery:
         bias_env = self.evaluations.bias_env
         self.all_envs = [env, *pop_envs, *eval_envs] + ([bias_env] if bias_env else [])
         dims = env.observation_space.shape[0], env.action_space.shape[0]
-        bias_generator = self.evaluations.bias_generator
-        self.checkpoints = Checkpoints(
-            args, run, state, sac, population, distill_optimizer, rng, bias_generator, self.all_envs, dims
-        )
+        models = lambda: model_state(sac, population, state.elite, *dims, args)
+        objects = dict(learner=sac, buffer=sac.buffer, population=population, distill_optimizer=distill_optimizer)
+        random_sources = (rng, self.evaluations.bias_generator, self.all_envs)
+        self.checkpoints = Checkpoints(run, state, objects, random_sources, models)
         self.guard = Guard(run, state, sac)
         self.stop = self.guard.stop
         self.logs = Logs(args, run, state, sac.buffer.device, args.learning_starts, resumed=run.ckpt is not None)

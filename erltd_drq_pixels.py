@@ -1105,7 +1105,7 @@ def main(args: Args) -> dict:
     )
     # checkpoints, signals and the NaN guard, logs, the evaluation schedules (below the ruler): built, not restored
     machinery = RunMachinery(
-        args, run, state, drq, population, distill_optimizer, rng, env, pop_envs, eval_envs, obs_shape, learning_starts
+        args, run, state, drq, population, distill_optimizer, rng, env, pop_envs, eval_envs, learning_starts
     )
     if run.ckpt is not None:  # --resume: learner, buffer, population, optimiser, RNGs and loop state come back here
         machinery.checkpoints.restore(run.ckpt)
@@ -1548,6 +1548,12 @@ def buffer_bytes(buffer: FrameStackReplayBuffer) -> int:
     return sum(t.numel() * t.element_size() for t in vars(buffer).values() if isinstance(t, torch.Tensor))
 
 
+def say_buffer_size(buffer: FrameStackReplayBuffer, transitions: int, repeat: int) -> None:
+    nbytes = buffer_bytes(buffer)
+    size = f"{nbytes:,} bytes ({nbytes / 2**30:.2f} GiB) for {transitions} transitions ({buffer.frame_capacity} frames)"
+    print(f"replay buffer: {size}; action repeat {repeat}", flush=True)
+
+
 def task_random(env) -> np.random.RandomState:
     """The DMC task's own random state (episode initialisation), under any wrapper."""
     while not isinstance(env, DMCPixels):
@@ -1913,27 +1919,16 @@ class Checkpoints:
     """Checkpoint and --resume: the objects that hold the training state (learner, buffer, population, optimiser), the
     random states (the EA's generator, the Q-bias generator, every env), the loop state, and the run's checkpoint."""
 
-    def __init__(self, args, run, state, drq, population, distill_optimizer, rng, bias_generator, envs, dims):
-        self.args, self.run, self.state, self.drq = args, run, state, drq
-        self.population, self.distill_optimizer = population, distill_optimizer
-        self.rng, self.bias_generator, self.envs = rng, bias_generator, envs
-        self.obs_shape, self.act_dim = dims
-
-    def models(self) -> dict:
-        return model_state(self.drq, self.population, self.state.elite, self.obs_shape, self.act_dim, self.args)
-
-    def saved_objects(self) -> dict:
-        """What holds the training state, found in each by training_state: learner, buffer, population, optimiser."""
-        objects = dict(
-            learner=self.drq, buffer=self.drq.buffer, population=self.population, distill_optimizer=self.distill_optimizer
-        )
-        return {name: obj for name, obj in objects.items() if obj is not None}
+    def __init__(self, run, state, objects: dict, random_sources: tuple, models):
+        self.run, self.state, self.models = run, state, models  # models(): what --save-model writes (model_state)
+        self.objects = {name: obj for name, obj in objects.items() if obj is not None}  # found in by training_state
+        self.random_sources = random_sources  # the EA's generator, the Q-bias generator, every env: random_states
 
     def restore(self, ckpt: dict) -> None:
         """--resume: every piece of the training state as it was at the checkpoint, over what main built."""
-        for name, obj in self.saved_objects().items():
+        for name, obj in self.objects.items():
             set_training_state(obj, ckpt["training_state"][name])
-        set_random_states(ckpt["random_states"], self.rng, self.bias_generator, self.envs)
+        set_random_states(ckpt["random_states"], *self.random_sources)
         for name, value in ckpt["loop"].items():
             setattr(self.state, name, value)
         self.run.ckpt = None  # restored: the loaded copy (its replay buffer, gigabytes on pixels) is freed now
@@ -1941,15 +1936,14 @@ class Checkpoints:
 
     def save(self) -> None:
         self.state.checkpoint_frame = self.state.frames
-        objects = self.saved_objects()
-        owned = owned_by_saved(objects.values())
+        owned = owned_by_saved(self.objects.values())
         write_checkpoint(
             self.run.checkpoint_path,
             {
                 **self.models(),
                 "loop": asdict(self.state),
-                "training_state": {name: training_state(obj, owned, name) for name, obj in objects.items()},
-                "random_states": random_states(self.rng, self.bias_generator, self.envs),
+                "training_state": {name: training_state(obj, owned, name) for name, obj in self.objects.items()},
+                "random_states": random_states(*self.random_sources),
             },
         )
         size = os.path.getsize(self.run.checkpoint_path)
@@ -2096,25 +2090,19 @@ class RunMachinery:
     and --resume), `guard` (signals and the NaN guard), `logs` (progress and logging), `evaluations` (the evaluation
     and Q-bias schedules); here, what main calls at each point of the loop, and the final summary."""
 
-    def __init__(
-        self, args, run, state, drq, population, distill_optimizer, rng, env, pop_envs, eval_envs, obs_shape, learning_starts
-    ):
+    def __init__(self, args, run, state, drq, population, distill_optimizer, rng, env, pop_envs, eval_envs, learning_starts):
         self.args, self.run, self.state, self.drq, self.population = args, run, state, drq, population
         self.repeat = env.action_repeat
-        nbytes = buffer_bytes(drq.buffer)
-        print(
-            f"replay buffer: {nbytes:,} bytes ({nbytes / 2**30:.2f} GiB) for {args.buffer_size} "
-            f"transitions ({drq.buffer.frame_capacity} frames); action repeat {self.repeat}",
-            flush=True,
-        )
+        say_buffer_size(drq.buffer, args.buffer_size, self.repeat)
         self.evaluations = Evaluations(args, state, drq, population, eval_envs, learning_starts, env)
         bias_env = self.evaluations.bias_env
         self.all_envs = [env, *pop_envs, *eval_envs] + ([bias_env] if bias_env else [])
-        dims = obs_shape, env.action_low.shape[0]
-        bias_generator = self.evaluations.bias_generator
-        self.checkpoints = Checkpoints(
-            args, run, state, drq, population, distill_optimizer, rng, bias_generator, self.all_envs, dims
-        )
+        frames = drq.buffer.frames  # an observation is `stack` frames on the channel axis
+        dims = (drq.buffer.stack * frames.shape[1], *frames.shape[2:]), env.action_low.shape[0]
+        models = lambda: model_state(drq, population, state.elite, *dims, args)
+        objects = dict(learner=drq, buffer=drq.buffer, population=population, distill_optimizer=distill_optimizer)
+        random_sources = (rng, self.evaluations.bias_generator, self.all_envs)
+        self.checkpoints = Checkpoints(run, state, objects, random_sources, models)
         self.guard = Guard(run, state, drq)
         self.stop = self.guard.stop
         self.logs = Logs(args, run, state, drq.buffer.device, learning_starts, resumed=run.ckpt is not None)

@@ -56,8 +56,6 @@ INTENDED = {
     "FILLED_ROWS": "what is saved: the frame ring's filled frames beside the transitions",
     "RunMachinery.__init__": "pixels: action repeat, buffer bytes, the learning start in agent steps",
     "RunMachinery.finish": "pixels: the summary names the action repeat and the buffer's bytes",
-    "Checkpoints.__init__": "pixels: the observation's shape (frames x stack) where the state script saves its length",
-    "Checkpoints.models": "pixels: the observation's shape (frames x stack) where the state script saves its length",
     "Evaluations.__init__": "pixels: action repeat, the Q-bias env's longer episodes",
     "Evaluations.run_due": ENCODED,
     "ENV_BYTES": MEMORY,
