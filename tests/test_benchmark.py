@@ -973,3 +973,14 @@ def test_the_pixel_profile_accounts_for_every_second_of_an_update_in_its_phases(
         assert phases[phase] > 0, phase
     assert phases["online encoder, backward (convolutions)"] > 0
     assert profile_pixels.pixels.random_shift is shift
+
+
+def test_the_pixel_levers_are_each_timed_against_the_current_way_at_every_batch(tmp_path):
+    """benchmark/pixel_levers.py: one row per lever and batch, each a finite positive ratio, the table written."""
+    import pixel_levers
+
+    out = tmp_path / "levers.md"
+    argv = ["--batch-sizes", "2", "3", "--rounds", "2", "--repeats", "1", "--image-size", "24", "--encoder-chunk", "2"]
+    results = pixel_levers.main([*argv, "--out", str(out)])
+    assert len(results) == 2 * 4 and all(0 < ratio < float("inf") for ratio in results.values())
+    assert open(out).read().count("| 3 |") == 4
