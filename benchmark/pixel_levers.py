@@ -3,6 +3,7 @@ on the script's own encoder and augmentation at each batch size, the two interle
 
 - one pass for the shifts: the encoder over the two shifts of a batch as one batch of 2B, instead of two batches of
   B (forward without gradient, as for s' and the target; forward and backward, as for the critic's loss);
+- channels-last memory format for the encoder's weights and inputs (forward and backward of two shifts);
 - the padding once: the uint8 frames converted to float and padded once per batch, instead of once per shift;
 - an integer crop: slicing the padded frames at the drawn offsets, instead of grid_sample (not bitwise: grid_sample
   interpolates at float coordinates, so a crop moves pixel values; timed only to bound what it could pay).
@@ -74,7 +75,17 @@ def levers(batch_size: int, image_size: int, frame_stack: int, chunk: int):
             shift = torch.randint(0, 2 * pad + 1, (batch_size, 1, 1, 2)).float() * 2.0 / (image_size + 2 * pad)
             F.grid_sample(padded, base.unsqueeze(0) + shift, padding_mode="zeros", align_corners=False)
 
+    channels_last = pixels.Encoder(3 * frame_stack, image_size).to(memory_format=torch.channels_last)
+    channels_last.load_state_dict(encoder.state_dict())
+    channels_last.forward = pixels.in_chunks(channels_last.forward, chunk)
+    last = [batch.contiguous(memory_format=torch.channels_last) for batch in shifted]
+
+    def channels_last_grad():
+        channels_last.zero_grad(set_to_none=True)
+        sum(channels_last(batch).sum() for batch in last).backward()
+
     return [
+        ("channels-last encoder (weights and inputs), forward and backward", lambda: with_grad(shifted), channels_last_grad),
         ("one pass for the two shifts, encoder without gradient", lambda: no_grad(shifted), lambda: no_grad([both])),
         ("one pass for the two shifts, encoder forward and backward", lambda: with_grad(shifted), lambda: with_grad([both])),
         ("the padding once for two shifts", lambda: [pixels.random_shift(obs) for _ in range(2)], padded_once),

@@ -982,5 +982,5 @@ def test_the_pixel_levers_are_each_timed_against_the_current_way_at_every_batch(
     out = tmp_path / "levers.md"
     argv = ["--batch-sizes", "2", "3", "--rounds", "2", "--repeats", "1", "--image-size", "24", "--encoder-chunk", "2"]
     results = pixel_levers.main([*argv, "--out", str(out)])
-    assert len(results) == 2 * 4 and all(0 < ratio < float("inf") for ratio in results.values())
-    assert open(out).read().count("| 3 |") == 4
+    assert len(results) == 2 * 5 and all(0 < ratio < float("inf") for ratio in results.values())
+    assert open(out).read().count("| 3 |") == 5
