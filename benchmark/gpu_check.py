@@ -253,7 +253,9 @@ def pixel_learner(device):
 
     import erltd_drq_pixels as pixels
 
-    args = pixels.Args(num_q=2, critic_hidden=64, critic_layers=2, actor_hidden=64, batch_size=64, encoder_chunk=32, cuda=False)
+    args = pixels.Args(
+        num_q=2, critic_hidden=64, critic_layers=2, actor_hidden=64, batch_size=64, encoder_chunk=32, cuda=False
+    )
     data = np.random.default_rng(0)
     stack, act_dim = 3, 1
     build = lambda dev: pixels.EnsembleDrQ(
