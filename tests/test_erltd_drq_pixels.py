@@ -421,8 +421,11 @@ def test_track_keeps_the_pixel_scalars_in_an_offline_wandb_run(tmp_path, monkeyp
     )
 
 
-def test_smoke_run_plain_drq_is_deterministic():
-    runs = [pixels.main(tiny_args(pop_size=0, num_q=2, backup="min", total_timesteps=1600, seed=2)) for _ in range(2)]
+@pytest.mark.parametrize("chunk", [128, 3], ids=["one-piece", "encoder-in-pieces"])
+def test_smoke_run_plain_drq_is_deterministic(chunk):
+    """Same seed, same run, with the encoder's batch of 8 in one piece and in pieces of 3 (--encoder-chunk)."""
+    flags = dict(pop_size=0, num_q=2, backup="min", total_timesteps=1600, seed=2, encoder_chunk=chunk)
+    runs = [pixels.main(tiny_args(**flags)) for _ in range(2)]
     assert runs[0]["population_frames"] == 0 and runs[0]["updates"] == (1600 - 800) // 8 + 1
     assert runs[0]["eval_history"] == runs[1]["eval_history"]
 
