@@ -216,15 +216,20 @@ def action_repeat_of(env_id) -> int:
     return erltd_drq_pixels.DMCPixels(env_id, seed=0).action_repeat  # the pixel script's own default repeat
 
 
-def learning_frames_per_second(train_csv: str, seed_frames: int) -> float:
+def learning_frames_per_second(train_csv: str, seed_frames: int, end_frame: int) -> float:
     """DrQ's code's learning-phase frames/s from its train.csv: a row is an episode's end at `step` (frames) with the
     episode's `duration` (seconds). Their logger writes only the episodes that end past the `seed_frames` random ones,
     and with PlaNet's action repeats the random phase ends at an episode's end: the first row's episode starts at
-    `seed_frames`, each next one where the row before ended."""
+    `seed_frames`, each next one where the row before ended. The rows must reach `end_frame`, the window's end: a
+    log that stops short would time a shorter window than ours."""
     with open(train_csv) as f:
         rows = sorted((float(r["step"]), float(r["duration"])) for r in csv.DictReader(f))
     if not rows:
         raise RuntimeError(f"{train_csv}: no learning episode after frame {seed_frames}")
+    if rows[-1][0] != end_frame:
+        raise RuntimeError(
+            f"{train_csv}: its learning episodes end at frame {rows[-1][0]:.0f}, not at the window's end {end_frame}"
+        )
     return (rows[-1][0] - seed_frames) / sum(duration for _, duration in rows)
 
 
@@ -233,7 +238,9 @@ def run_drq(python, drq_dir, env_id, batch_size, window, seed, threads=1):
     `window` learning frames as run_pixels, no evaluation but their own at step 0 (before the window), no
     checkpoint, in a temporary folder."""
     repeat = action_repeat_of(env_id)
-    seed_frames, total = 1000 * repeat, 1000 * repeat + window
+    # their loop writes an episode's row when the next episode starts: one agent step past the window writes its last
+    seed_frames, total = 1000 * repeat, 1000 * repeat + window + repeat
+    os.makedirs(os.path.join(ROOT, "benchmark", "out"), exist_ok=True)  # a fresh clone has no out folder yet
     work = tempfile.mkdtemp(prefix="drq-speed-", dir=os.path.join(ROOT, "benchmark", "out"))
     try:
         cmd = [
@@ -265,7 +272,7 @@ def run_drq(python, drq_dir, env_id, batch_size, window, seed, threads=1):
             os.path.join(work, "runs"),
         ]
         subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=work)
-        return learning_frames_per_second(os.path.join(work, "drq_workspace", "train.csv"), seed_frames)
+        return learning_frames_per_second(os.path.join(work, "drq_workspace", "train.csv"), seed_frames, seed_frames + window)
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -820,10 +820,13 @@ def test_drq_codes_learning_rate_is_its_learning_episodes_frames_over_their_dura
     train_csv.write_text(
         "actor_loss,duration,episode,step\n-1.0,100.0,9.0,9000\n-2.0,150.0,10.0,10000\n-3.0,250.0,11.0,11000\n"
     )
-    assert speed.learning_frames_per_second(str(train_csv), 8000) == pytest.approx(3000 / 500)
+    assert speed.learning_frames_per_second(str(train_csv), 8000, 11000) == pytest.approx(3000 / 500)
+    # a log that stops before the window's end (their loop writes an episode when the next one starts) is refused
+    with pytest.raises(RuntimeError, match="end at frame 11000, not at the window's end 12000"):
+        speed.learning_frames_per_second(str(train_csv), 8000, 12000)
     train_csv.write_text("duration,episode,step\n")
     with pytest.raises(RuntimeError, match="no learning episode"):
-        speed.learning_frames_per_second(str(train_csv), 8000)
+        speed.learning_frames_per_second(str(train_csv), 8000, 11000)
 
 
 def test_drq_codes_speed_run_gets_the_action_repeat_our_pixel_script_uses():

@@ -4,6 +4,7 @@ script's; the driver (budget, seed, evaluations at frames, checkpoint and exact 
 that calls the same modules and has the same Workspace shape as their train.py; a tiny real run of their code
 runs where a checkout and its venv are given (ERLTD_DRQ_DIR, ERLTD_DRQ_PYTHON)."""
 
+import csv
 import glob
 import os
 import signal
@@ -552,3 +553,22 @@ def without_durations(workdir):
     table = [row.split(",") for row in their_log(workdir, "train.csv")]
     column = table[0].index("duration")
     return [row[:column] + row[column + 1 :] for row in table]
+
+
+def test_speed_times_their_whole_window_their_log_written_to_its_end(stand_in_checkout, monkeypatch):
+    """benchmark/speed.py's run of their code: their loop writes an episode's row when the next episode starts, so
+    the run goes one agent step past the window and their train.csv reaches the window's end (without it, a window of
+    one episode left no row at all: a 50-minute round at batch 512 lost, 2026-12-22)."""
+    sys.path.insert(0, os.path.join(ROOT, "benchmark"))
+    import speed
+
+    seen = {}
+
+    def rows_of(train_csv, seed_frames, end_frame):
+        seen["steps"] = [float(row["step"]) for row in csv.DictReader(open(train_csv))]
+        seen["window"] = (seed_frames, end_frame)
+        return 1.0
+
+    monkeypatch.setattr(speed, "learning_frames_per_second", rows_of)
+    assert speed.run_drq(sys.executable, str(stand_in_checkout), "cartpole-swingup", 8, 1000, seed=1) == 1.0
+    assert seen["window"] == (8000, 9000) and max(seen["steps"]) == 9000
