@@ -53,6 +53,16 @@ def admitted(read, claimed):
     return ADMITS["claimed" if read == claimed else "against"]
 
 
+def all_read(reads, claimed):
+    """One reading of a claim about every baseline, from its cells: against the claim if one cell is, in the claimed
+    direction only if every cell is, else the seeds cannot tell."""
+    if any(not read.startswith("the seeds cannot tell") and read != claimed for read in reads):
+        return "behind" if claimed == "ahead" else "ahead"
+    if all(read == claimed for read in reads):
+        return claimed
+    return "the seeds cannot tell"
+
+
 def cited_numbers(cell):
     """The cell's 'mean ± std' pairs, each as written, and its other numbers with a decimal point."""
     pairs = re.findall(rf"{NUMBER} ± {NUMBER}", cell)
@@ -135,22 +145,29 @@ def test_every_measured_verdict_follows_from_its_primary_cell(row):
     the verdict is one that the cell admits (issue 51: the verdict from one computed test, not a chosen reading)."""
     number, _, primary, _, verdict, _, files = row
     verdict = verdict.strip("*")
-    found = PRIMARY.search(primary)
+    cells = list(PRIMARY.finditer(primary))  # a claim about every baseline names one cell for each
     if verdict == "not tested" or "speed" in primary:
-        assert found is None or verdict != "not tested", f"claim {number}: not tested but a primary cell"
+        assert not cells or verdict != "not tested", f"claim {number}: not tested but a primary cell"
         return
-    assert found, f"claim {number}: verdict {verdict!r} without a primary cell `<grid>/diff.md` ENV · A against B · F"
-    path = os.path.join(RESULTS, found["file"])
-    assert committed(path) and f"`{found['file']}`" in files, f"claim {number}: {found['file']} not committed or not named"
-    read = diff_verdict(path, found["env"], found["mine"], found["theirs"], found["frames"])
-    assert read.startswith(found["read"]), f"claim {number}: the cell reads {read!r}, the row says {found['read']!r}"
-    assert verdict in admitted(found["read"], found["claimed"]), f"claim {number}: {verdict!r} does not follow from {read!r}"
+    assert cells, f"claim {number}: verdict {verdict!r} without a primary cell `<grid>/diff.md` ENV · A against B · F"
+    for found in cells:
+        path = os.path.join(RESULTS, found["file"])
+        assert committed(path) and f"`{found['file']}`" in files, f"claim {number}: {found['file']} not committed or named"
+        read = diff_verdict(path, found["env"], found["mine"], found["theirs"], found["frames"])
+        assert read.startswith(found["read"]), f"claim {number}: the cell reads {read!r}, the row says {found['read']!r}"
+    claimed = cells[0]["claimed"]
+    read = all_read([found["read"] for found in cells], claimed)
+    assert verdict in admitted(read, claimed), f"claim {number}: {verdict!r} does not follow from {read!r}"
 
 
 def test_the_primary_check_refuses_a_verdict_the_cell_does_not_admit():
     assert admitted("behind", "ahead") == ("the opposite",)
     assert "reproduced" not in admitted("the seeds cannot tell", "ahead")
     assert admitted("ahead", "ahead")[0] == "reproduced"
+    # against every baseline: ahead of one and behind another is against the claim; one cell that cannot tell, not it
+    assert all_read(["ahead", "behind"], "ahead") == "behind"
+    assert all_read(["ahead", "the seeds cannot tell (p 0.12)"], "ahead") == "the seeds cannot tell"
+    assert all_read(["ahead", "ahead"], "ahead") == "ahead"
     path = os.path.join(RESULTS, "mujoco-300k", "diff.md")
     assert diff_verdict(path, "Ant-v4", "erltd", "sac-cleanrl", "300,000") == "behind"
     assert diff_verdict(path, "Ant-v4", "erltd", "sac-cleanrl", "50,000").startswith("the seeds cannot tell")
