@@ -602,6 +602,16 @@ def tracked_files(folder, copy):
             "../hopper-ablations/normalized_bias/table.md",
             "--frames 30000 50000 100000 --tag q/normalized_bias --reference erltd --per-seed --digits 3 --reps 20",
         ),
+        # CLAIMS row 4: Humanoid-v4 at 40k against both SAC baselines, each a pair (issue 51 item 4)
+        *[
+            (
+                "humanoid-40k",
+                f"{sub}table.md",
+                "--frames 10000 20000 30000 40000 --reference sac --per-seed --pair sac erltd --pair sac-cleanrl erltd "
+                f"--pair sac sac-cleanrl --reps 20{tag}",
+            )
+            for sub, tag in (("", ""), ("rl_return/", " --tag eval/rl_return"))
+        ],
         (
             "pixels-100k",
             "every-evaluation/table.md",
