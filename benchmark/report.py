@@ -16,7 +16,10 @@ Finds every TensorBoard run below the given folders (any depth; a run's name is 
                the IQM of scores normalised per env by the `--reference` variant's mean there, and the probability
                that a run of each variant beats a run of the reference (averaged over envs), each with its CI;
   aggregate.png those aggregate IQMs and CIs per frame count, each variant labelled with the number of envs its
-               aggregate covers (needs `pip install rliable`; skipped without it).
+               aggregate covers (needs `pip install rliable`; skipped without it);
+  updates.md   with --updates, each variant's update count (done.json) and mean batch size as its runs logged them:
+               each generation's frames paid for at the dynamic batch its next boundary logged, the rest at
+               --batch-size.
 Runs without events, without the tag, or too short for a frame count are listed as skipped, with the reason. A job
 folder of benchmark/run.py whose TensorBoard run is missing falls back to the evaluation history of its done.json
 (eval/return, eval/rl_return and eval/elite_return only; no frames/s); where both are there, an evaluation in
@@ -32,6 +35,7 @@ chosen frame counts (interpolated inside their frames only), with their sources.
 import argparse
 import json
 import os
+import re
 import sys
 from collections import defaultdict
 
@@ -304,6 +308,78 @@ def seed_table(groups, frames, tag, window=0, digits=1, learning_from=None):
             if learning_from is not None:
                 cells.append(number(rate_from(run, learning_from), 1))
             lines.append(f"| {env} | {variant} | {run['seed']} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def hyperparameter(path, name):
+    """A flag's value as the run logged it (its TensorBoard `hyperparameters` text), or None."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(path, size_guidance={"tensors": 0})
+    events.Reload()
+    for tag in events.Tags().get("tensors", []):
+        if tag.startswith("hyperparameters"):
+            for event in events.Tensors(tag):
+                found = re.search(rf"\|{name}\|([^|]*)\|", event.tensor_proto.string_val[0].decode())
+                if found:
+                    return found.group(1)
+    return None
+
+
+def batch_sizes(run):
+    """(updates, mean batch size) of a run, from what it logged: its done.json's `updates` and `population_frames`;
+    each generation's frames (its `ea/generation` step less the generation boundary before it) paid for at the batch
+    its next boundary logged (`charts/dynamic_batch_size`), every other update at `--batch-size`. None where a log
+    lacks one of them or the generations' frames do not add up to the summary's."""
+    done = os.path.join(os.path.dirname(os.path.dirname(run["path"])), "done.json")
+    if "eval_history" in run or not os.path.isfile(done):
+        return None
+    with open(done) as f:
+        summary = json.load(f)
+    batch = hyperparameter(run["path"], "batch_size")
+    if "updates" not in summary or batch is None or not summary["updates"]:
+        return None
+    updates, paid = summary["updates"], 0.0
+    if summary.get("population_frames"):
+        scalars = load_scalars(run["path"], ["ea/generation", "charts/dynamic_batch_size", "charts/SPS"])
+        if "ea/generation" not in scalars or "charts/dynamic_batch_size" not in scalars:
+            return None
+        generations = np.unique(scalars["ea/generation"][0])  # a resume logs its checkpoint's boundary again
+        batch_steps, batch_values = scalars["charts/dynamic_batch_size"][:2]
+        boundaries = np.unique(np.concatenate([batch_steps, scalars.get("charts/SPS", [np.array([])])[0]]))
+        frames = 0
+        for step in generations:
+            before, after = boundaries[boundaries < step], batch_steps >= step
+            if not len(before) or not after.any():
+                return None
+            frames += step - before[-1]
+            paid += (step - before[-1]) * batch_values[after][np.argmin(batch_steps[after])]
+        if frames != summary["population_frames"] or len(generations) != summary.get("generations"):
+            return None
+        updates_at_batch = updates - frames
+    else:
+        updates_at_batch = updates
+    return updates, (paid + updates_at_batch * float(batch)) / updates
+
+
+def updates_table(groups):
+    """--updates: each variant's update count and mean batch size, as its runs measured them (batch_sizes)."""
+    lines = [
+        "Updates and their mean batch size, as each run logged them (done.json's updates; the population's frames at "
+        "the dynamic batch its generation boundaries logged, the RL actor's at --batch-size)",
+        "",
+        "| env | variant | seeds | updates | mean batch size | per seed (updates, mean batch) |",
+        "|-|-|-|-|-|-|",
+    ]
+    for (env, variant), members in sorted(groups.items()):
+        measured = [(run["seed"], batch_sizes(run)) for run in sorted(members, key=lambda r: r["seed"])]
+        found = [m for _, m in measured if m is not None]
+        cell = lambda values, d: f"{np.mean(values):,.{d}f} ± {np.std(values):,.{d}f}" if values else "—"
+        seeds = "; ".join(f"{seed}: " + ("—" if m is None else f"{m[0]:,}, {m[1]:.1f}") for seed, m in measured)
+        lines.append(
+            f"| {env} | {variant} | {len(found)} | {cell([m[0] for m in found], 0)} | {cell([m[1] for m in found], 1)} "
+            f"| {seeds} |"
+        )
     return lines
 
 
@@ -634,6 +710,11 @@ def main(argv=None):
         "--per-seed", action="store_true", help="add a table of each seed's values and frames/s below the mean +/- std ones"
     )
     parser.add_argument(
+        "--updates",
+        action="store_true",
+        help="write updates.md: each variant's update count and mean batch size, from its runs' logs",
+    )
+    parser.add_argument(
         "--published",
         action="append",
         default=[],
@@ -681,6 +762,12 @@ def main(argv=None):
         f.write(text + "\n")
     print(text)
     print(f"wrote {os.path.join(out, 'curves.png')} and {os.path.join(out, 'table.md')}")
+    if args.updates:
+        lines = updates_table(groups)
+        with open(os.path.join(out, "updates.md"), "w") as f:
+            f.write("\n".join(lines) + "\n")
+        print("\n".join(lines))
+        print(f"wrote {os.path.join(out, 'updates.md')}")
     variants = sorted({variant for _, variant in groups})
     comparisons = [tuple(pair) for pair in args.pair] or [(args.reference, v) for v in variants if v != args.reference]
     lines = diff_table(groups, args.frames, args.tag, comparisons, args.window, args.digits)

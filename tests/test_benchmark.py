@@ -602,6 +602,15 @@ def tracked_files(folder, copy):
             "../hopper-ablations/normalized_bias/table.md",
             "--frames 30000 50000 100000 --tag q/normalized_bias --reference erltd --per-seed --digits 3 --reps 20",
         ),
+        # chain-300k (issue 50): its own runs beside mujoco-300k's HalfCheetah-v4 ones, each link a pair
+        (
+            "chain-300k",
+            "table.md",
+            "results/mujoco-300k/HalfCheetah-v4 --frames 50000 100000 200000 300000 --reference sac-cleanrl --per-seed "
+            "--pair sac-cleanrl sac-cleanrl+tv-critics --pair sac-cleanrl+tv-critics erltd-cleanrl+fixed-batch "
+            "--pair erltd-cleanrl+fixed-batch erltd-cleanrl --pair erltd-cleanrl erltd --pair erltd-cleanrl "
+            "erltd-cleanrl+gaussian --reps 20",
+        ),
         # CLAIMS row 4: Humanoid-v4 at 40k against both SAC baselines, each a pair (issue 51 item 4)
         *[
             (
@@ -635,6 +644,35 @@ def test_report_regenerates_a_committed_table_from_what_is_committed(tmp_path, f
     if (tmp_path / "diff.md").exists():
         assert os.path.isfile(committed_diff), f"{committed_diff} is not committed"
         assert score_rows((tmp_path / "diff.md").read_text()) == score_rows(open(committed_diff).read())
+
+
+def test_updates_and_mean_batch_size_are_what_the_run_did(tmp_path, monkeypatch):
+    """report.py --updates reads each run's update count and mean batch size from its logs: checked against every
+    batch size a real tiny ERL-TD run passed to its SAC updates (the dynamic batch growing with a small buffer), and
+    against a SAC-mode run (every update at --batch-size)."""
+    import erltd_continuous as erl
+
+    recorded = []
+    update = erl.EnsembleSAC.update
+    monkeypatch.setattr(erl.EnsembleSAC, "update", lambda sac, batch, **kw: (recorded.append(batch), update(sac, batch, **kw)))
+    flags = dict(total_timesteps=1500, learning_starts=400, buffer_size=1500, batch_size=32, num_q=2, critic_hidden=16)
+    flags.update(critic_layers=1, actor_hidden=16, distill_steps=1, distill_batch_size=8, eval_freq=500, eval_episodes=1)
+    flags.update(bias_eval_freq=0, print_freq=0, checkpoint_freq=0, threads=1, cuda=False, env_id="Pendulum-v1")
+    measured = {}
+    for variant, more in (("erltd", dict(pop_size=3)), ("sac", dict(pop_size=0))):
+        recorded.clear()
+        job = tmp_path / "grid" / "Pendulum-v1" / variant / "seed1"
+        summary = erl.main(erl.Args(**flags, **more, exp_name=variant, seed=1, log_dir=str(job / "runs")))
+        (job / "done.json").write_text(json.dumps(summary))
+        measured[variant] = (len(recorded), np.mean(recorded), len(set(recorded)))
+    assert measured["erltd"][2] > 2 and measured["sac"][2] == 1  # the dynamic batch took several sizes
+    groups, _ = report.collect([str(tmp_path / "grid")], "eval/return", [1000])
+    for variant, (updates, mean, _) in measured.items():
+        (run,) = groups[("Pendulum-v1", variant)]
+        found = report.batch_sizes(run)
+        assert found[0] == updates and found[1] == pytest.approx(mean, rel=1e-12), variant
+    assert report.main([str(tmp_path / "grid"), "--frames", "1000", "--updates", "--out", str(tmp_path / "out")]) == 0
+    assert f"| {measured['erltd'][1]:.1f} ± 0.0 |" in (tmp_path / "out" / "updates.md").read_text()
 
 
 def write_events(folder, run_name, points):
