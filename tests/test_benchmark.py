@@ -497,7 +497,14 @@ def tracked_files(folder, copy):
         ("cartpole-pixels-20k", "table.md", "--frames 10000 15000 20000"),
         ("hopper-30k", "table.md", "--frames 10000 20000 30000"),
         ("halfcheetah-lag-50k", "table.md", "--frames 10000 20000 30000 50000"),
-        ("sac-parity-50k", "eval_return/table.md", "--frames 10000 20000 30000 50000 --tag eval/return"),
+        *[
+            ("sac-parity-50k", f"{sub}table.md", f"--frames 10000 20000 30000 50000 --reference sac-cleanrl --reps 20 {flags}")
+            for sub, flags in (
+                ("", "--tag charts/episodic_return --window 5000"),
+                ("eval_return/", "--tag eval/return"),
+                ("alpha/", "--tag losses/alpha --window 1000 --digits 3"),
+            )
+        ],
         (
             "authors-50k",
             "table.md",
