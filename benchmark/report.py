@@ -119,15 +119,24 @@ def load_scalars(path, tags):
     }
 
 
+def job_summary(run):
+    """The final summary (done.json) of the benchmark/run.py job that holds a TensorBoard run (<job>/runs/<run>), or
+    None."""
+    done = os.path.join(os.path.dirname(os.path.dirname(run["path"])), "done.json")
+    if not os.path.isfile(done):
+        return None
+    with open(done) as f:
+        return json.load(f)
+
+
 def restore_from_done(run, scalars, tag):
     """Evaluations that a job's done.json (<job>/runs/<run>: the run's own summary) holds and its TensorBoard run
     lacks are put back, and the run notes how many: a resume before 2026-12-17 (be40596) purged the scalars logged at
     its checkpoint's frame, evaluations included."""
-    done = os.path.join(os.path.dirname(os.path.dirname(run["path"])), "done.json")
-    if tag not in scalars or tag not in HISTORY_KEYS or not os.path.isfile(done):
+    summary = job_summary(run)
+    if tag not in scalars or tag not in HISTORY_KEYS or summary is None:
         return
-    with open(done) as f:
-        history = json.load(f).get("eval_history") or []
+    history = summary.get("eval_history") or []
     steps, values, wall_times = scalars[tag]
     missing = [
         (r["frames"], r[HISTORY_KEYS[tag]])
@@ -331,13 +340,11 @@ def batch_sizes(run):
     each generation's frames (its `ea/generation` step less the generation boundary before it) paid for at the batch
     its next boundary logged (`charts/dynamic_batch_size`), every other update at `--batch-size`. None where a log
     lacks one of them or the generations' frames do not add up to the summary's."""
-    done = os.path.join(os.path.dirname(os.path.dirname(run["path"])), "done.json")
-    if "eval_history" in run or not os.path.isfile(done):
+    summary = None if "eval_history" in run else job_summary(run)
+    if summary is None or not summary.get("updates"):
         return None
-    with open(done) as f:
-        summary = json.load(f)
     batch = hyperparameter(run["path"], "batch_size")
-    if "updates" not in summary or batch is None or not summary["updates"]:
+    if batch is None:
         return None
     updates, paid = summary["updates"], 0.0
     if summary.get("population_frames"):
@@ -346,7 +353,8 @@ def batch_sizes(run):
             return None
         generations = np.unique(scalars["ea/generation"][0])  # a resume logs its checkpoint's boundary again
         batch_steps, batch_values = scalars["charts/dynamic_batch_size"][:2]
-        boundaries = np.unique(np.concatenate([batch_steps, scalars.get("charts/SPS", [np.array([])])[0]]))
+        rate_steps = scalars["charts/SPS"][0] if "charts/SPS" in scalars else []
+        boundaries = np.unique(np.concatenate([batch_steps, rate_steps]))
         frames = 0
         for step in generations:
             before, after = boundaries[boundaries < step], batch_steps >= step
@@ -371,10 +379,10 @@ def updates_table(groups):
         "| env | variant | seeds | updates | mean batch size | per seed (updates, mean batch) |",
         "|-|-|-|-|-|-|",
     ]
+    cell = lambda values, d: f"{np.mean(values):,.{d}f} ± {np.std(values):,.{d}f}" if values else "—"
     for (env, variant), members in sorted(groups.items()):
         measured = [(run["seed"], batch_sizes(run)) for run in sorted(members, key=lambda r: r["seed"])]
         found = [m for _, m in measured if m is not None]
-        cell = lambda values, d: f"{np.mean(values):,.{d}f} ± {np.std(values):,.{d}f}" if values else "—"
         seeds = "; ".join(f"{seed}: " + ("—" if m is None else f"{m[0]:,}, {m[1]:.1f}") for seed, m in measured)
         lines.append(
             f"| {env} | {variant} | {len(found)} | {cell([m[0] for m in found], 0)} | {cell([m[1] for m in found], 1)} "
