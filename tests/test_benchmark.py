@@ -609,14 +609,15 @@ def tracked_files(folder, copy):
             "../hopper-ablations/normalized_bias/table.md",
             "--frames 30000 50000 100000 --tag q/normalized_bias --reference erltd --per-seed --digits 3 --reps 20",
         ),
-        # chain-300k (issue 50): its own runs beside mujoco-300k's HalfCheetah-v4 ones, each link a pair
+        # chain-300k (issue 50): beside mujoco-300k's HalfCheetah-v4 runs, each link a pair, each variant against erltd
         (
             "chain-300k",
             "table.md",
             "results/mujoco-300k/HalfCheetah-v4 --frames 50000 100000 200000 300000 --reference sac-cleanrl --per-seed "
             "--pair sac-cleanrl sac-cleanrl+tv-critics --pair sac-cleanrl+tv-critics erltd-cleanrl+fixed-batch "
             "--pair erltd-cleanrl+fixed-batch erltd-cleanrl --pair erltd-cleanrl erltd --pair erltd-cleanrl "
-            "erltd-cleanrl+gaussian --reps 20",
+            "erltd-cleanrl+gaussian --pair erltd sac-cleanrl+tv-critics --pair erltd erltd-cleanrl+fixed-batch "
+            "--pair erltd erltd-cleanrl+gaussian --reps 20",
         ),
         # CLAIMS row 4: Humanoid-v4 at 40k against both SAC baselines, each a pair (issue 51 item 4)
         *[
