@@ -619,6 +619,17 @@ def tracked_files(folder, copy):
             "erltd-cleanrl+gaussian --pair erltd sac-cleanrl+tv-critics --pair erltd erltd-cleanrl+fixed-batch "
             "--pair erltd erltd-cleanrl+gaussian --reps 20",
         ),
+        # chain-300k-ant (issue 50): the configurations that beat the defaults on HalfCheetah-v4, beside mujoco-300k's Ant-v4
+        *[
+            (
+                "chain-300k-ant",
+                f"{sub}table.md",
+                "results/mujoco-300k/Ant-v4 --frames 50000 100000 200000 300000 --reference sac-cleanrl --per-seed "
+                "--pair erltd sac-cleanrl+tv-critics --pair sac-cleanrl sac-cleanrl+tv-critics "
+                f"--pair erltd erltd-cleanrl+gaussian --reps 20{more}",
+            )
+            for sub, more in (("", ""), ("last-50k/", " --window 50000"), ("rl_return/", " --tag eval/rl_return"))
+        ],
         # CLAIMS row 4: Humanoid-v4 at 40k against both SAC baselines, each a pair (issue 51 item 4)
         *[
             (
