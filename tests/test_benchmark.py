@@ -665,6 +665,72 @@ def test_report_regenerates_a_committed_table_from_what_is_committed(tmp_path, f
         assert score_rows((tmp_path / "diff.md").read_text()) == score_rows(open(committed_diff).read())
 
 
+def cells(line):
+    return [cell.strip() for cell in line.strip().strip("|").split("|")]
+
+
+def computed_readings(results):
+    """Every comparison report.py wrote under `results`, by (mine, theirs, frames, window): the folder, the diff.md
+    row's cells from the difference on, and each side's mean ± std from the table.md beside it."""
+    readings = {}
+    for folder, _, files in os.walk(results):
+        if "diff.md" not in files or "table.md" not in files:
+            continue
+        window = "last-50k" if os.path.basename(folder) == "last-50k" else None
+        means, columns = {}, None
+        for line in open(os.path.join(folder, "table.md")):
+            if line.startswith("| env"):
+                header = cells(line)
+                columns = (
+                    [column.replace(" frames", "").replace(",", "") for column in header] if header[2] == "seeds" else None
+                )
+            elif line.startswith("| ") and columns:  # the means table, not the per-seed or frames/s ones
+                row = cells(line)
+                for column, value in zip(columns[3:], row[3:]):
+                    means[(row[1], column)] = value.split(" (n=")[0]
+        for line in open(os.path.join(folder, "diff.md")):
+            row = cells(line)
+            if line.startswith("| ") and not line.startswith("| env") and not line.startswith("|-"):
+                _, mine, theirs, frames = row[:4]
+                frames = frames.replace(",", "")
+                sides = (means.get((mine, frames)), means.get((theirs, frames)))
+                readings.setdefault((mine, theirs, int(frames), window), []).append((folder, sides, row[5:]))
+    return readings
+
+
+def test_every_reading_table_of_the_results_readme_is_what_report_py_computed():
+    """Each `| reading |` table of benchmark/results/README.md (issue 50's verdicts) cites a comparison of a committed
+    diff.md whole: both sides' mean ± std, the difference, its Welch interval and p, whether every seed lies beyond,
+    the smallest detectable difference and the verdict; a number typed in by hand fails here."""
+    results = os.path.join(ROOT, "benchmark", "results")
+    readings = computed_readings(results)
+    text = open(os.path.join(results, "README.md")).read().splitlines()
+    checked = 0
+    for number, line in enumerate(text):
+        if not line.startswith("| reading |"):
+            continue
+        mine, theirs = (name.strip("`") for name in cells(line)[1:3])
+        for row_number, row_line in enumerate(text[number + 2 :], start=number + 3):
+            if not row_line.startswith("| "):
+                break
+            label, mine_cell, theirs_cell, difference, beyond, smallest, verdict = cells(row_line)
+            window = "last-50k" if label.startswith("last 50k") else None
+            candidates = [key for key in readings if key[:2] == (mine, theirs) and key[3] == window]
+            frames = max(key[2] for key in candidates) if window else int(label.split()[1].rstrip("k")) * 1000
+            found = []
+            for folder, sides, (diff, interval, p, every, detectable, computed) in readings.get(
+                (mine, theirs, frames, window), []
+            ):
+                cited = (sides, f"{diff} {interval}, p {p}", every, detectable)
+                found.append((folder, cited, computed))
+                if cited == ((mine_cell, theirs_cell), difference, beyond, smallest) and computed.split(" (")[0] == verdict:
+                    break
+            else:
+                raise AssertionError(f"README line {row_number}'s {row_line!r} is no computed reading of {found}")
+            checked += 1
+    assert checked >= 27  # chain-300k's and chain-300k-ant's seven tables
+
+
 def test_updates_and_mean_batch_size_are_what_the_run_did(tmp_path, monkeypatch):
     """report.py --updates reads each run's update count and mean batch size from its logs: checked against every
     batch size a real tiny ERL-TD run passed to its SAC updates (the dynamic batch growing with a small buffer), and
