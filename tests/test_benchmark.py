@@ -630,6 +630,15 @@ def tracked_files(folder, copy):
             )
             for sub, more in (("", ""), ("last-50k/", " --window 50000"), ("rl_return/", " --tag eval/rl_return"))
         ],
+        # hopper-300k (issue 50): erltd against sac-cleanrl on Hopper-v4 at 300k, the tables of every job landed
+        *[
+            (
+                "hopper-300k",
+                f"{sub}table.md",
+                f"--frames 50000 100000 200000 300000 --reference sac-cleanrl --per-seed --reps 20{more}",
+            )
+            for sub, more in (("", ""), ("last-50k/", " --window 50000"), ("rl_return/", " --tag eval/rl_return"))
+        ],
         # CLAIMS row 4: Humanoid-v4 at 40k against both SAC baselines, each a pair (issue 51 item 4)
         *[
             (
