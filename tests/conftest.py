@@ -8,6 +8,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 warnings.filterwarnings("ignore", message=".*is out of date.*")
 
 
+def table_cells(line):
+    """The cells of one row of a markdown table, stripped."""
+    return [cell.strip() for cell in line.strip().strip("|").split(" | ")]
+
+
 def assert_one_line_error(script, flags, message, **env):
     """Run a script with bad flags: it must exit non-zero with one line on stderr that contains `message`."""
     import subprocess

@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, table_cells
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 import report  # noqa: E402
@@ -674,10 +674,6 @@ def test_report_regenerates_a_committed_table_from_what_is_committed(tmp_path, f
         assert score_rows((tmp_path / "diff.md").read_text()) == score_rows(open(committed_diff).read())
 
 
-def cells(line):
-    return [cell.strip() for cell in line.strip().strip("|").split("|")]
-
-
 def computed_readings(results):
     """Every comparison report.py wrote under `results`, by (mine, theirs, frames, window): the folder, the diff.md
     row's cells from the difference on, and each side's mean ± std from the table.md beside it."""
@@ -689,16 +685,16 @@ def computed_readings(results):
         means, columns = {}, None
         for line in open(os.path.join(folder, "table.md")):
             if line.startswith("| env"):
-                header = cells(line)
+                header = table_cells(line)
                 columns = (
                     [column.replace(" frames", "").replace(",", "") for column in header] if header[2] == "seeds" else None
                 )
             elif line.startswith("| ") and columns:  # the means table, not the per-seed or frames/s ones
-                row = cells(line)
+                row = table_cells(line)
                 for column, value in zip(columns[3:], row[3:]):
                     means[(row[1], column)] = value.split(" (n=")[0]
         for line in open(os.path.join(folder, "diff.md")):
-            row = cells(line)
+            row = table_cells(line)
             if line.startswith("| ") and not line.startswith("| env") and not line.startswith("|-"):
                 _, mine, theirs, frames = row[:4]
                 frames = frames.replace(",", "")
@@ -718,11 +714,11 @@ def test_every_reading_table_of_the_results_readme_is_what_report_py_computed():
     for number, line in enumerate(text):
         if not line.startswith("| reading |"):
             continue
-        mine, theirs = (name.strip("`") for name in cells(line)[1:3])
+        mine, theirs = (name.strip("`") for name in table_cells(line)[1:3])
         for row_number, row_line in enumerate(text[number + 2 :], start=number + 3):
             if not row_line.startswith("| "):
                 break
-            label, mine_cell, theirs_cell, difference, beyond, smallest, verdict = cells(row_line)
+            label, mine_cell, theirs_cell, difference, beyond, smallest, verdict = table_cells(row_line)
             window = "last-50k" if label.startswith("last 50k") else None
             candidates = [key for key in readings if key[:2] == (mine, theirs) and key[3] == window]
             frames = max(key[2] for key in candidates) if window else int(label.split()[1].rstrip("k")) * 1000

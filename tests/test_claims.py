@@ -8,7 +8,8 @@ import subprocess
 
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from conftest import ROOT, table_cells
+
 RESULTS = os.path.join(ROOT, "benchmark", "results")
 VERDICTS = ("reproduced", "not reproduced", "the opposite", "the seeds cannot tell", "not tested")
 NUMBER = r"-?\d[\d,]*\.\d+"  # a cited number carries a decimal point (frames, seeds and budgets do not)
@@ -19,7 +20,7 @@ def claim_rows(text):
     rows = []
     for line in text.splitlines():
         if re.match(r"\| \d+ \|", line):
-            cells = [cell.strip() for cell in line.strip().strip("|").split(" | ")]
+            cells = table_cells(line)
             assert len(cells) == 7, f"row {cells[0]} has {len(cells)} cells, not 7"
             rows.append(cells)
     return rows
@@ -41,7 +42,7 @@ ADMITS = {
 def diff_verdict(path, env, mine, theirs, frames):
     """The verdict of the row of a report.py diff.md for env, mine against theirs, at frames."""
     for line in open(path).read().splitlines():
-        cells = [cell.strip() for cell in line.strip().strip("|").split(" | ")]
+        cells = table_cells(line)
         if cells[:4] == [env, mine, theirs, frames]:
             return cells[-1]
     raise AssertionError(f"{path} has no row {env} {mine} against {theirs} at {frames}")
