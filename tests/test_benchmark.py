@@ -733,7 +733,7 @@ def test_every_reading_table_of_the_results_readme_is_what_report_py_computed():
             else:
                 raise AssertionError(f"README line {row_number}'s {row_line!r} is no computed reading of {found}")
             checked += 1
-    assert checked >= 27  # chain-300k's and chain-300k-ant's seven tables
+    assert checked >= 34  # chain-300k's and chain-300k-ant's seven tables, hopper-300k's two
 
 
 def test_updates_and_mean_batch_size_are_what_the_run_did(tmp_path, monkeypatch):
